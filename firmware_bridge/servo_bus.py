@@ -23,6 +23,7 @@ from serial import SerialException
 from . import protocol2 as p2
 from . import xm430_table as xt
 from .errors import ServoCommError, ServoConfigError, ServoHardwareError
+from .serial_port import WaitingPortHandler
 from .xm430_table import TABLE
 
 _log = logging.getLogger(__name__)
@@ -93,7 +94,7 @@ class ServoBus:
     # --- lifecycle ----------------------------------------------------------------------------------
     def connect(self) -> None:
         """Open the port, set the baud rate, ping every id and check its model number."""
-        port = self._port_arg if isinstance(self._port_arg, PortHandler) else PortHandler(self._port_arg)
+        port = self._port_arg if isinstance(self._port_arg, PortHandler) else WaitingPortHandler(self._port_arg)
         try:
             opened = port.openPort()
         except (SerialException, OSError) as exc:

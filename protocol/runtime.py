@@ -31,6 +31,8 @@ class RunnerStats:
     max_lateness_s: float = 0.0
     _compute_s: list[float] = field(default_factory=list, repr=False)
     _period_s: list[float] = field(default_factory=list, repr=False)
+    overrun_spans_s: list[tuple[float, float]] = field(default_factory=list, repr=False)
+    """(start, end) on the runner's clock of each overrun, from the tick's due time to its end (first 1000)."""
     keep: int = 100_000
 
     def record(self, compute_s: float, period_s: float | None) -> None:
@@ -105,6 +107,8 @@ class RealTimeRunner:
             if end > due:
                 lateness = end - due
                 self.stats.overruns += 1
+                if len(self.stats.overrun_spans_s) < 1000:
+                    self.stats.overrun_spans_s.append((due - self.period_s, end))
                 self.stats.max_lateness_s = max(self.stats.max_lateness_s, lateness)
                 missed = int(lateness // self.period_s) + 1
                 due += missed * self.period_s

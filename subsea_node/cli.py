@@ -11,6 +11,7 @@ stop the loop; the node, the bus and the Zenoh session are then closed explicitl
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import signal
 import sys
@@ -39,6 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--sim", action="store_true",
                         help="emulated sensors fed by SimImu from a running arm-twin instead of the I2C bus")
     parser.add_argument("--rate", type=float, metavar="HZ", help="read rate in Hz (overrides rate_hz)")
+    parser.add_argument("--stats-json", metavar="FILE",
+                        help="write the read loop's timing figures (and the times of its overruns) at exit")
     parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
                         help="logging threshold (default INFO)")
     add_transport_arguments(parser)
@@ -145,6 +148,10 @@ def _run(args: argparse.Namespace, config: SubseaConfig, transport: Any) -> int:
         summary = runner.stats.summary()
         log.info("stopped after %d cycles: %d overrun(s), period p99 %.2f ms, compute p99 %.2f ms",
                  summary["ticks"], summary["overruns"], summary["period_ms_p99"], summary["compute_ms_p99"])
+        if args.stats_json:
+            summary["overrun_spans_s"] = runner.stats.overrun_spans_s
+            with open(args.stats_json, "w") as f:
+                json.dump(summary, f, indent=2)
     return 0
 
 

@@ -34,8 +34,11 @@ class SubseaNode:
     """The step machine of the subsea process; ``bus`` is an ``smbus2.SMBus`` or an emulator."""
 
     def __init__(self, config: SubseaConfig, bus: Any, transport: Transport, *,
-                 clock: Callable[[], float] = time.monotonic, src: str | None = None) -> None:
+                 clock: Callable[[], float] = time.monotonic, clock_ns: Callable[[], int] = time.time_ns,
+                 src: str | None = None) -> None:
         self.config = config
+        self.clock_ns = clock_ns
+        """Wall clock of the messages' ``t_ns`` (virtual in lockstep, like ``clock``)."""
         self.bus = bus
         self.transport = transport
         self.clock = clock
@@ -99,7 +102,7 @@ class SubseaNode:
         """Read every sensor once and publish one ImuBatch (and an Event per fault or recovery)."""
         if not self._started:
             raise RuntimeError("SubseaNode.tick before start()")
-        t_ns = time.time_ns()
+        t_ns = self.clock_ns()
         samples = [channel.read(now_s) for channel in self.channels]
         self._check_stuck(now_s, samples)
         self.seq += 1
@@ -129,7 +132,7 @@ class SubseaNode:
             channel.transition = None
             text = channel.error if transition is Transition.FAULT else f"{channel.label}: ok"
             self.event_seq += 1
-            event = Event(seq=self.event_seq, t_ns=time.time_ns(), src=self.src,
+            event = Event(seq=self.event_seq, t_ns=self.clock_ns(), src=self.src,
                           level=_EVENT_LEVEL[transition], code=transition.value, text=text)
             self.transport.publish(self.event_key, event)
 

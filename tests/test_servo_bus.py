@@ -7,6 +7,7 @@ in-process LoopbackPort. Expected figures come from the control-table units (har
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -338,6 +339,28 @@ def test_no_answer_names_id_and_recovers(rig):
         bus.read_state()
     emulator[7].no_answer = False
     assert set(bus.read_state()) == set(IDS)
+
+
+def test_waiting_for_a_silent_servo_sleeps_instead_of_spinning():
+    """dynamixel_sdk's own PortHandler polls a timeout-0 port in a loop for the whole packet timeout; the
+    driver's handler sleeps in select, so a servo that never answers costs wall time, not a CPU core."""
+    emulator = ServoBusEmulator(IDS)
+    server = serve_pty(emulator)
+    bus = ServoBus(server.path, IDS)
+    try:
+        _ready(bus)
+        assert set(bus.read_state()) == set(IDS)  # answers still arrive through the waiting reads
+        emulator[7].no_answer = True
+        wall, cpu = time.perf_counter(), time.process_time()
+        for _ in range(3):
+            with pytest.raises(ServoCommError, match="no answer from id 7"):
+                bus.read_state()
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+        assert wall > 0.05  # the SDK's packet timeout (its 16 ms latency timer counts twice) was waited out
+        assert cpu < 0.3 * wall, f"{cpu * 1e3:.0f} ms of CPU in {wall * 1e3:.0f} ms waiting for an answer"
+    finally:
+        bus.close()
+        server.close()
 
 
 def test_crc_corruption_then_recovery(rig):

@@ -225,3 +225,29 @@ def test_operator_hold_and_stop(system):
     system.mode("stop")
     system.run_for(0.1)
     assert system.topside.safety.mode == "STOPPED"
+
+
+def test_missed_deadlines_count_batches_never_used_and_goals_written_late():
+    """Control at the IMU rate: every batch is used and written at once (0 ms in virtual time); a run of
+    batches the subsea node never delivered, and a topside too slow for one, are missed deadlines."""
+    from topside.runner import TopsideRunner
+
+    system = _started(TopsideConfig().replace(control={"rate_hz": 100.0}).validate())
+    try:
+        runner = TopsideRunner(system.topside)
+        before = runner.summary()
+        assert before["missed_deadlines"] == 0 and before["late_writes"] == 0
+        assert before["e2e_ms_max"] == 0.0  # read and written at the same virtual instant
+        system.subsea.seq += 3  # three batches lost on the tether
+        system.run_for(0.5)
+        assert runner.summary()["batches_skipped"] == 3
+        system.paused.add("topside")  # the topside misses one 10 ms tick: one batch superseded
+        system.run_for(0.01)
+        system.paused.discard("topside")
+        system.run_for(0.5)
+        after = runner.summary()
+        assert after["batches_skipped"] == 4 and after["batches_superseded"] >= 1
+        assert after["missed_deadlines"] == 4
+        assert [n for _, _, n in after["missed_spans_s"]] == [3, 1]
+    finally:
+        system.close()

@@ -137,8 +137,12 @@ def table_rows(r: dict) -> list[tuple[str, str, str, str, str]]:
          f"Rust {ZENOH_RUST_ANCHOR_MS:g} ms",
          "p99 < 3 ms", _verdict(_lt(lp["e2e_ms_p99"], 3.0))),
         ("missed deadlines", f"{lp['missed_deadlines']:g}", f"{lp.get('e2e_duration_s', math.nan):g} s at "
-         f"{lp.get('e2e_rate_hz', math.nan):g} Hz", "0",
-         _verdict(None if math.isnan(lp["missed_deadlines"]) else lp["missed_deadlines"] == 0)),
+         f"{lp.get('e2e_rate_hz', math.nan):g} Hz; bare sleepers late {lp.get('machine_stalls', math.nan):g} times",
+         "0", _verdict(None if math.isnan(lp["missed_deadlines"]) else lp["missed_deadlines"] == 0)),
+        ("  of them outside the machine's stalls", f"{lp.get('missed_outside_machine_stalls', math.nan):g}",
+         f"worst stall of a bare sleeper {lp.get('machine_stall_ms_max', math.nan):.0f} ms", "0",
+         _verdict(None if math.isnan(lp.get("missed_outside_machine_stalls", math.nan))
+                  else lp["missed_outside_machine_stalls"] == 0)),
     ]
     rtf = tw["realtime_factor"]
     for n in ("3", "6", "12"):

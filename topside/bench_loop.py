@@ -239,6 +239,46 @@ def _wait_for_line(path: Path, pattern: str, proc: subprocess.Popen, timeout_s: 
     raise RuntimeError(f"{proc.args[0]} printed no {pattern!r} within {timeout_s} s")
 
 
+PROBE_RT_PRIORITY = 60
+"""The stall probe's SCHED_FIFO priority: above the topside's 50 (deploy/systemd)."""
+
+
+def stall_probe(duration_s: float, out_path: str, cpu: int | None = None, period_s: float = 0.01,
+                threshold_s: float = 0.005) -> None:
+    """The baseline of the missed-deadline count: a bare loop that only sleeps to a 100 Hz schedule (on
+    ``cpu`` if given: one probe per CPU sees a pause of any of them).
+
+    Writes to ``out_path`` (JSON) the (due, woke) spans on the monotonic clock of every wake more than
+    ``threshold_s`` late. A deadline the system misses while this loop, doing nothing, is late too was
+    missed by the machine (a VM pause, the host's scheduler), not by the code. It runs under SCHED_FIFO
+    above the topside's priority where it may, so that nothing in this machine's user space can delay it."""
+    try:
+        if cpu is not None:
+            os.sched_setaffinity(0, {cpu})
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(PROBE_RT_PRIORITY))
+    except (PermissionError, OSError):
+        pass
+    spans = []
+    wakes = 0
+    start = time.monotonic()
+    due = start
+    while due - start < duration_s:
+        due += period_s
+        delay = due - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        woke = time.monotonic()
+        wakes += 1
+        if woke - due > threshold_s:
+            spans.append((due, woke))
+    with open(out_path, "w") as f:
+        json.dump({"wakes": wakes, "period_s": period_s, "threshold_s": threshold_s, "late_spans_s": spans}, f)
+
+
+def _overlaps(span: tuple[float, float], others: list, margin_s: float = 0.002) -> bool:
+    return any(a - margin_s <= span[1] and span[0] <= b + margin_s for a, b in others)
+
+
 def e2e_figures(quick: bool = False, *, duration_s: float | None = None, rate_hz: float = IMU_RATE_HZ,
                 workdir: str | None = None, topside_args: tuple[str, ...] = ("--rt-priority", "50")) -> dict:
     """Run arm-twin, subsea-node --sim and topside run --sim over Zenoh on 127.0.0.1; the topside's figures.
@@ -254,6 +294,9 @@ def e2e_figures(quick: bool = False, *, duration_s: float | None = None, rate_hz
     with tempfile.TemporaryDirectory(prefix="bench_loop_", dir=workdir) as tmp:
         tmpdir = Path(tmp)
         link, stats = tmpdir / "servo", tmpdir / "topside.json"
+        subsea_stats = tmpdir / "subsea.json"
+        cpus = sorted(os.sched_getaffinity(0))
+        probe_outs = [tmpdir / f"probe{cpu}.json" for cpu in cpus]
 
         def start(name: str, *argv: str) -> subprocess.Popen:
             out = open(tmpdir / f"{name}.out", "wb")
@@ -267,7 +310,12 @@ def e2e_figures(quick: bool = False, *, duration_s: float | None = None, rate_hz
             twin = start("arm-twin", "--listen", f"tcp/127.0.0.1:{twin_port}", "--pty-link", str(link))
             _wait_for_line(tmpdir / "arm-twin.out", r"servo bus on (\S+)", twin, 30.0)
             start("subsea-node", "--sim", "--rate", f"{rate_hz:g}", "--listen", f"tcp/127.0.0.1:{subsea_port}",
-                  "--connect", f"tcp/127.0.0.1:{twin_port}")
+                  "--connect", f"tcp/127.0.0.1:{twin_port}", "--stats-json", str(subsea_stats))
+            probes = [subprocess.Popen([sys.executable, "-c", "import sys; from topside.bench_loop import stall_probe; "
+                                        "stall_probe(float(sys.argv[1]), sys.argv[2], int(sys.argv[3]))",
+                                        f"{duration_s + 15.0:g}", str(out), str(cpu)], stdin=subprocess.DEVNULL)
+                      for cpu, out in zip(cpus, probe_outs, strict=True)]
+            procs.extend(probes)
             topside = start("topside", "run", "--sim", "--servo-port", str(link),
                             "--auto-zero", "--rate", f"{rate_hz:g}", "--connect", f"tcp/127.0.0.1:{twin_port}",
                             "--connect", f"tcp/127.0.0.1:{subsea_port}", "--duration", f"{duration_s:g}",
@@ -280,16 +328,43 @@ def e2e_figures(quick: bool = False, *, duration_s: float | None = None, rate_hz
                 tail = (tmpdir / "topside.out").read_text(errors="replace")[-2000:]
                 raise RuntimeError(f"topside run failed ({topside.returncode}): {tail}")
             summary = json.loads(stats.read_text())
+            for probe in probes:
+                probe.wait(30.0)
         finally:
             for proc in reversed(procs):
                 _stop(proc)
             for out in logs:
                 out.close()
+        subsea = json.loads(subsea_stats.read_text()) if subsea_stats.exists() else {"overrun_spans_s": []}
+        probed = [json.loads(out.read_text()) for out in probe_outs if out.exists()]
+    # Each missed deadline against the baseline: did a bare sleeper miss its own wake at that moment?
+    # A probe only looks every period: a stall it reports at (due, woke) began after its previous wake.
+    stalls = [(due - p["period_s"], woke) for p in probed for due, woke in p["late_spans_s"]]
+    machine = {"late_spans_s": [span for p in probed for span in p["late_spans_s"]],
+               "wakes": sum(p["wakes"] for p in probed)}
+    # The subsea node runs before and after the topside's window: only its overruns inside it count.
+    t0, t1 = summary["window_s"]
+    subsea_spans = [(a, b, 1) for a, b in subsea["overrun_spans_s"] if t0 <= b and a <= t1]
+    misses = [tuple(x) for x in summary["missed_spans_s"]] + subsea_spans
+    in_stalls = sum(n for a, b, n in misses if _overlaps((a, b), stalls))
+    subsea_overruns = len(subsea_spans) if "overruns" in subsea else -1
     return {
         "e2e_ms_p50": float(summary["e2e_ms_p50"]),
         "e2e_ms_p99": float(summary["e2e_ms_p99"]),
-        "missed_deadlines": int(summary["missed_deadlines"]),
+        "e2e_ms_max": float(summary["e2e_ms_max"]),
+        # A read the subsea node skipped (its period overran) is a deadline missed as much as a late goal.
+        "missed_deadlines": int(summary["missed_deadlines"]) + max(subsea_overruns, 0),
         "e2e_samples": int(summary["e2e_samples"]),
+        "late_writes": int(summary["late_writes"]),
+        "batches_skipped": int(summary["batches_skipped"]),
+        "batches_superseded": int(summary["batches_superseded"]),
+        "subsea_overruns": subsea_overruns,
+        "input_gaps": int(summary["input_gaps"]),
+        "missed_in_machine_stalls": int(in_stalls),
+        "missed_outside_machine_stalls": int(summary["missed_deadlines"]) + max(subsea_overruns, 0) - int(in_stalls),
+        "machine_stalls": len(stalls),
+        "machine_stall_ms_max": max(((b - a) * 1e3 for a, b in machine["late_spans_s"]), default=0.0),
+        "machine_probe_wakes": int(machine["wakes"]),
         "e2e_duration_s": duration_s,
         "e2e_rate_hz": rate_hz,
         "tick_ms_p50": float(summary["tick_ms_p50"]),
@@ -356,7 +431,15 @@ def main(argv: list[str] | None = None) -> int:
     if "e2e_duration_s" in figures:
         print(f"end to end over Zenoh (ImuBatch read -> goals written), {figures['e2e_duration_s']:g} s at "
               f"{figures['e2e_rate_hz']:g} Hz: p50 {figures['e2e_ms_p50']:.2f} ms, p99 {figures['e2e_ms_p99']:.2f} ms "
-              f"(target < 3), missed deadlines {figures['missed_deadlines']} (target 0)")
+              f"(target < 3), max {figures['e2e_ms_max']:.2f} ms")
+        print(f"missed deadlines {figures['missed_deadlines']} (target 0): {figures['late_writes']} goal writes later "
+              f"than one period after the read, {figures['batches_skipped']} batches never used "
+              f"({figures['batches_superseded']} superseded), {figures['subsea_overruns']} subsea reads skipped; "
+              f"arrival jitter over 5 ms: {figures['input_gaps']} ticks")
+        print(f"baseline: bare 100 Hz sleepers (one per CPU, SCHED_FIFO) in the same run woke over 5 ms late "
+              f"{figures['machine_stalls']} times "
+              f"(worst {figures['machine_stall_ms_max']:.1f} ms); {figures['missed_in_machine_stalls']} of the "
+              f"{figures['missed_deadlines']} missed deadlines fell in those stalls")
     if args.plot:
         plot(figures, args.plot)
         print(f"plot written to {args.plot}")

@@ -83,7 +83,8 @@ class LockstepSystem:
         subsea_config = SubseaConfig(arm_id=self.arm_id)
         self.imu_bus = SimImuBus(subsea_config, self.transport, clock=clock)
         self.imu_bus.start()
-        self.subsea = SubseaNode(subsea_config, self.imu_bus.bus, self.transport, clock=clock)
+        self.subsea = SubseaNode(subsea_config, self.imu_bus.bus, self.transport, clock=clock,
+                                 clock_ns=self._clock_ns)
         cells = config.load_cells
         self.load_cell_feed = SimLoadCellFeed(self.transport, self.arm_id, len(cells.channels), clock=clock)
         self.load_cell_feed.start()

@@ -149,6 +149,14 @@ class TopsideNode:
         self.e2e_ns: deque[int] = deque(maxlen=200_000)
         """ImuBatch read time (subsea clock) to goals written, for each control write on a new batch."""
         self._batch_t_ns: int | None = None
+        self.missed_spans_s: list[tuple[float, float, int]] = []
+        """Where the first 1000 missed deadlines fell on the monotonic clock, as (start, end, deadlines):
+        (read, write, 1) of each goal write later than one control period after its batch's read (the read
+        time converted from the subsea clock), and the stretch and length of each run of batches never used."""
+        self.batches_superseded = 0
+        """ImuBatches that arrived while an earlier one was still waiting for a tick (the earlier one is dropped)."""
+        self.batches_skipped = 0
+        """Gaps in the subsea node's sequence numbers: batches never used (lost on the way or superseded)."""
         self.wake = threading.Event()
         """Set whenever an ImuBatch arrives, so an event-driven runner can tick at once."""
 
@@ -185,6 +193,8 @@ class TopsideNode:
     # -- inbox (transport threads) -------------------------------------------------------------------------
     def _on_imu(self, sample: Received) -> None:
         with self._lock:
+            if self._latest_batch is not None:
+                self.batches_superseded += 1
             self._latest_batch = sample
         self.wake.set()
 
@@ -247,7 +257,13 @@ class TopsideNode:
                 self._set_cause("imu_invalid", f"malformed ImuBatch: {exc}", now_s)
                 batch = None
             if batch is not None and self._fresh(sample.key, batch):
-                self._imu_seq = batch.seq
+                if batch.src == self._imu_src and batch.seq > self._imu_seq + 1:
+                    skipped = batch.seq - self._imu_seq - 1
+                    self.batches_skipped += skipped
+                    if len(self.missed_spans_s) < 1000:
+                        t = time.monotonic()
+                        self.missed_spans_s.append((t - (skipped + 1) * self.control_period_s, t, skipped))
+                self._imu_seq, self._imu_src = batch.seq, batch.src
                 self._batch_t_ns = batch.t_ns
                 self._use_batch(batch, now_s)
         if self._last_valid_imu_s is None or now_s - self._last_valid_imu_s > stale_s:
@@ -608,8 +624,12 @@ class TopsideNode:
         self.l_cmd = l_cmd
         self.writes += 1
         if self._batch_t_ns is not None:
-            self.e2e_ns.append(self.publisher.clock_ns() - self._batch_t_ns)
+            e2e_ns = self.publisher.clock_ns() - self._batch_t_ns
+            self.e2e_ns.append(e2e_ns)
             self._batch_t_ns = None
+            if e2e_ns > self.control_period_s * 1e9 and len(self.missed_spans_s) < 1000:
+                written = time.monotonic()
+                self.missed_spans_s.append((written - e2e_ns / 1e9, written, 1))
 
     # -- safety and telemetry ----------------------------------------------------------------------------
     def _set_cause(self, name: str, text: str, now_s: float | None = None) -> None:

@@ -12,7 +12,7 @@ from topside.soak import FAULTS, INVARIANTS, Soak
 pytestmark = [pytest.mark.slow, pytest.mark.system]
 
 KINDS = ["subsea_kill", "imu_nack", "servo_overload", "loadcell_disconnect", "hostile_burst", "subsea_freeze",
-         "tendon_break"]
+         "tendon_break", "topside_restart"]
 
 
 @pytest.mark.timeout(300)

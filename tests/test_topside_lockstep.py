@@ -7,6 +7,7 @@ and that no motor moves blind (goal registers unchanged while not ACTIVE).
 
 from __future__ import annotations
 
+import json
 import math
 
 import msgpack
@@ -249,5 +250,84 @@ def test_missed_deadlines_count_batches_never_used_and_goals_written_late():
         assert after["batches_skipped"] == 4 and after["batches_superseded"] >= 1
         assert after["missed_deadlines"] == 4
         assert [n for _, _, n in after["missed_spans_s"]] == [3, 1]
+    finally:
+        system.close()
+
+
+def test_a_restarted_topside_takes_its_saved_zero_back_and_holds_the_bent_arm(tmp_path):
+    """Zeroing writes the calibration file; a new topside started on the bent arm takes it back (no new
+    zero, which would take the bend for straight), holds where the arm stands without a jump, and
+    reaches the next goal on the twin's truth."""
+    path = tmp_path / "calibration.json"
+    config = TopsideConfig().replace(safety={"calibration_file": str(path)}).validate()
+    system = _started(config)
+    try:
+        assert path.exists()
+        q_d = degrees_to_q((-90, -90, -90), (40, 10, 35))
+        system.goto_config(q_d)
+        system.run_for(15.0)
+        bent_true = np.asarray(system.twin.q).copy()
+        topside = system.restart_topside()  # auto_zero is on: with the file there it must not zero
+        events = []
+        system.transport.subscribe(keys.event(system.arm_id), lambda r: events.append(r.message().code))
+        goals_before = np.asarray(_goals(system))
+        system.run_for(0.3)
+        assert "calibration_loaded" in events and "zeroed" not in events
+        assert topside.safety.mode == "ACTIVE"
+        # No jump of the spools (a fresh controller's first command moved them 300 ticks, the arm 4 deg).
+        assert np.max(np.abs(np.asarray(_goals(system)) - goals_before)) < 40
+        system.run_for(1.7)
+        assert np.max(_kappa_error_deg(topside.q, bent_true)) < 1.0  # the estimate is the truth's
+        drift = np.max(_kappa_error_deg(np.asarray(system.twin.q), bent_true))
+        assert drift < 1.0, f"the arm moved {drift:.2f} deg on the restart"
+        system.goto_config(degrees_to_q((-45, -45, -45), (40, 10, -5)))
+        system.run_for(15.0)
+        err = _kappa_error_deg(np.asarray(system.twin.q), degrees_to_q((-45, -45, -45), (40, 10, -5)))
+        assert np.max(err) < 1.0
+    finally:
+        system.close()
+
+
+def test_a_calibration_file_that_does_not_fit_is_rejected_with_the_reason(tmp_path):
+    path = tmp_path / "calibration.json"
+    path.write_text('{"version": 1, "arm_id": "another", "n_segments": 3}')
+    config = TopsideConfig().replace(safety={"calibration_file": str(path)}).validate()
+    system = LockstepSystem(config)
+    events = []
+    system.transport.subscribe(keys.event(system.arm_id), lambda r: events.append(r.message()))
+    try:
+        system.topside._load_calibration()  # already tried in start(); again with the listener attached
+        rejected = [e.text for e in events if e.code == "calibration_rejected"]
+        assert rejected and "arm_id is 'another'" in rejected[0]
+        system.run_for(3.0)  # auto_zero: zeroes instead, and overwrites the file
+        assert system.topside.safety.mode == "ACTIVE"
+        assert '"arm_id": "arm0"' in path.read_text().replace("\n", "")
+    finally:
+        system.close()
+
+
+def test_the_saved_zero_follows_a_servo_reboot(tmp_path):
+    """A REBOOT renumbers a servo's position by whole turns and the node shifts its zero; the file must
+    shift with it, or a restarted topside finds that tendon a turn (63 mm) from its zero and refuses."""
+    path = tmp_path / "calibration.json"
+    config = TopsideConfig().replace(safety={"calibration_file": str(path)}).validate()
+    system = _started(config)
+    try:
+        system.goto_config(degrees_to_q((-90, -90, -90), (40, 10, 35)))
+        system.run_for(10.0)
+        assert system.topside.motor_ticks[2] < 0  # servo 3 has reeled in below its power-on turn
+        saved = json.loads(path.read_text())["tendon_zero_ticks"]
+        system.sim_command("servo_overload", id=3)
+        system.run_for(4.0)
+        assert system.topside.safety.mode == "ACTIVE"
+        shift = system.topside.tendon_map.zero_ticks - np.asarray(saved)
+        assert shift.tolist() == [0, 0, 4096] + [0] * 9  # renumbered by one turn on the reboot
+        assert json.loads(path.read_text())["tendon_zero_ticks"] == system.topside.tendon_map.zero_ticks.tolist()
+        events = []
+        system.transport.subscribe(keys.event(system.arm_id), lambda r: events.append(r.message().code))
+        topside = system.restart_topside()
+        system.run_for(1.0)
+        assert "calibration_loaded" in events and "calibration_rejected" not in events
+        assert topside.safety.mode == "ACTIVE"
     finally:
         system.close()

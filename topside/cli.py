@@ -64,6 +64,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             overrides.setdefault("control", {})["rate_hz"] = float(args.rate)
         if args.auto_zero:
             overrides["safety"] = {"auto_zero": True}
+        if args.calibration:
+            overrides.setdefault("safety", {})["calibration_file"] = args.calibration
         if args.arm_id != "arm0" or config.arm_id == "arm0":
             config = config.replace(arm_id=args.arm_id)
         config = config.replace(**overrides).validate() if overrides else config
@@ -311,7 +313,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--servo-port", metavar="PATH", help="servo serial port (overrides the configuration)")
     p.add_argument("--controller", choices=("paper", "improved"), help="control law (overrides the configuration)")
     p.add_argument("--rate", type=float, metavar="HZ", help="control rate (overrides the configuration)")
-    p.add_argument("--auto-zero", action="store_true", help="zero on the first valid data and run (twin only!)")
+    p.add_argument("--auto-zero", action="store_true", help="zero on the first valid data and run (twin only!); "
+                   "with a --calibration file already there, take it back instead")
+    p.add_argument("--calibration", metavar="FILE", help="save the zero to FILE and take it back on start, so a "
+                   "restarted topside holds the arm where it stands (overrides safety.calibration_file)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--stats-json", metavar="FILE", help="write timing figures at exit")
     p.add_argument("--rt-priority", type=int, default=0, metavar="N",

@@ -98,7 +98,10 @@ class SafetyConfig:
     zero_average_s: float = 1.0
     """Zeroing averages the IMUs over this long (the arm must stay straight and still meanwhile)."""
     auto_zero: bool = False
-    """Zero on the first valid batch and run (twin and demo only; on the arm, zero by hand)."""
+    """Zero on the first valid batch and run (twin and demo only; on the arm, zero by hand). With a
+    calibration file already written, take that instead of zeroing, and run."""
+    calibration_file: str = ""
+    """Where a zero is saved and, on start, taken back from (see topside/calibration.py); empty: nowhere."""
 
 
 @dataclass(frozen=True)
@@ -233,6 +236,9 @@ def _section(cls: type, table: dict[str, Any], prefix: str, base: Any = None) ->
         elif isinstance(default, bool):
             if not isinstance(value, bool):
                 raise ConfigError(f"{prefix}.{key}: must be true or false")
+        elif isinstance(default, str):
+            if not isinstance(value, str):
+                raise ConfigError(f"{prefix}.{key}: must be a string")
         elif isinstance(default, float):
             if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
                 raise ConfigError(f"{prefix}.{key}: must be a finite number")

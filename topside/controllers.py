@@ -46,6 +46,11 @@ class Controller:
     def reset(self, tensions_at_zero_N: np.ndarray) -> None:
         """Forget the history; the arm was just zeroed (straight) with these tensions."""
 
+    def warm_start(self, q: np.ndarray, l_cmd: np.ndarray) -> None:
+        """Take up at configuration ``q`` with the tendons at ``l_cmd`` (a restart with a saved zero): the
+        next command for the goal ``q`` is ``l_cmd`` again, so nothing jumps. The paper's law is
+        incremental from ``l_cmd`` already."""
+
     def set_stiffness(self, extra_pretension_N: np.ndarray) -> None:
         """Raise the pretension of each segment's tendons together (co-contraction), newtons."""
         self.extra_pretension_N = np.clip(np.asarray(extra_pretension_N, dtype=float), 0.0, None)
@@ -111,6 +116,19 @@ class ImprovedController(Controller):
         self._k_ref = None
         self._common_m[:] = 0.0
         self._balance_m[:] = 0.0
+
+    def warm_start(self, q, l_cmd):
+        # What the feed-forward does not explain: its bending part becomes the integral (least squares),
+        # the rest the pretension (common) and balance modes, so that command(goal = q) == l_cmd.
+        k = to_kappa(q)
+        residual = np.asarray(l_cmd, dtype=float) - self.feed_forward(k)
+        integral = np.linalg.lstsq(self._a, residual, rcond=None)[0]
+        self._integral_k = integral
+        rest = (residual - self._a @ integral).reshape(self.geometry.n_segments, -1)
+        mean = rest.mean(axis=1)
+        self._common_m = -mean
+        self._balance_m = rest - mean[:, None]
+        self._k_ref = k.copy()
 
     def _reference(self, k_goal: np.ndarray, k: np.ndarray, dt_s: float) -> np.ndarray:
         """The goal approached at ``reference_rate_deg_s`` per segment (a ramp from where the arm was when the

@@ -159,6 +159,25 @@ class Estimator:
         """The arm whose configuration is estimated."""
         return self._geometry
 
+    def calibration(self) -> dict[str, Any]:
+        """What :meth:`zero` recorded (plain lists, for a calibration file); see :meth:`restore`."""
+        if not self._zeroed:
+            raise EstimationError("not zeroed: there is no calibration to save")
+        return {"base_wxyz": list(self._base), "mounting_wxyz": [list(m) for m in self._mounting],
+                "base_mounting_wxyz": None if self._base_mounting is None else list(self._base_mounting)}
+
+    def restore(self, calibration: dict[str, Any]) -> None:
+        """Take back a calibration saved by :meth:`calibration`, as if :meth:`zero` had just recorded it."""
+        try:
+            (base,) = self._validated([calibration["base_wxyz"]], names=["calibration base_wxyz"])
+            mounting = self._validated(calibration["mounting_wxyz"])
+            raw = calibration["base_mounting_wxyz"]
+            base_mounting = None if raw is None else self._validated([raw], names=["calibration base IMU"])[0]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise EstimationError(f"calibration is incomplete or malformed: {exc}") from exc
+        self._base, self._mounting, self._base_mounting = base, mounting, base_mounting
+        self._zeroed = True
+
     @property
     def zeroed(self) -> bool:
         """True once :meth:`zero` has recorded the mounting rotations."""

@@ -167,6 +167,20 @@ class LockstepSystem:
         self.operator.send(keys.cmd_stiffness(self.arm_id),
                            StiffnessCommand(pretension_N=[float(v) for v in pretension_N]))
 
+    def restart_topside(self, config: TopsideConfig | None = None) -> TopsideNode:
+        """A new topside process in place of the running one (which is closed, like one killed by
+        SIGTERM): fresh servo and load-cell connections, the twin and the subsea side running on."""
+        self.topside.close()
+        config = config or self.config
+        cells = config.load_cells
+        self.servo_bus = ServoBus(LoopbackPort(self.servo_emulators.bus), config.servo.ids,
+                                  baudrate=config.servo.baudrate)
+        calibration = [(cells.gain_N_per_V, cells.offset_V)] * len(cells.channels)
+        self.load_cells = LoadCells(self.ljm, cells.channels, calibration)
+        self.topside = TopsideNode(config, self.transport, self.servo_bus, self.load_cells, clock_ns=self._clock_ns)
+        self.topside.start()
+        return self.topside
+
     def close(self) -> None:
         self.topside.close()
         self.subsea.close()

@@ -37,6 +37,7 @@ from protocol import (
     keys,
 )
 from protocol.transport import Publisher
+from topside.calibration import CalibrationError, load_calibration, save_calibration
 from topside.config import TopsideConfig
 from topside.controllers import make_controller
 from topside.estimation import EstimationError, Estimator, quaternion_conjugate, quaternion_multiply
@@ -139,6 +140,9 @@ class TopsideNode:
         self._last_seq: dict[tuple[str, str], int] = {}
         self._limiter = _EventLimiter(EVENTS_PER_CODE_PER_S)
         self._zero_requested = config.safety.auto_zero
+        self._calibration: dict | None = None
+        self._positions_read = False
+        """A saved zero taken back at start, applied once data and servo positions are in (_try_resume)."""
         self._zero_samples: list[tuple[np.ndarray, np.ndarray | None]] = []
         self._handles = []
         self._started = False
@@ -174,6 +178,7 @@ class TopsideNode:
         self._connect_servos(0.0)
         self._connect_load_cells()
         self._event("info", "started", f"topside started, controller {self.controller.name}")
+        self._load_calibration()
 
     def close(self) -> None:
         if self._closed:
@@ -234,6 +239,8 @@ class TopsideNode:
         self._read_devices(now_s, servos=not servos_after)
         if self._zero_requested:
             self._try_zero(now_s)
+        elif self._calibration is not None:
+            self._try_resume(now_s)
         self._transition("tick", now_s)
         due = self._last_control_s is None or now_s - self._last_control_s >= 0.9 * self.control_period_s
         if due and self.q_valid:
@@ -374,6 +381,7 @@ class TopsideNode:
         try:
             states = self.servos.read_state()
             self.motor_ticks = np.array([states[i].position_ticks for i in ids], dtype=np.int64)
+            self._positions_read = True
             currents = np.array([abs(states[i].current_mA) for i in ids])
             self._check_currents(currents, now_s)
             self._servo_errors = 0
@@ -439,6 +447,7 @@ class TopsideNode:
             if np.any(turns):
                 self.tendon_map.zero_ticks = self.tendon_map.zero_ticks + turns * xt.TICKS_PER_REV
                 log.info("servo positions renumbered by %s turns on reconnect; zero shifted", turns.tolist())
+                self._save_calibration(now_s)  # or a restarted topside would take the old numbering back
             # Keep the zero: command the last goal again, so the arm resumes where it was held.
             goals = self.tendon_map.ticks_from_length_change(self.l_cmd)
             try:
@@ -478,7 +487,83 @@ class TopsideNode:
         self.controller.reset(self.tensions)
         self.supervisor.reset(self.l_cmd)
         self.safety.zeroed = True
+        self._calibration = None
         self._event("info", "zeroed", "IMU mountings and tendon zero lengths recorded (arm straight)", now_s=now_s)
+        self._save_calibration(now_s)
+        if self.config.safety.auto_zero:
+            self.safety.run_requested = True
+
+    # -- the zero kept in a file (topside/calibration.py) ----------------------------------------------------
+    def _calibration_identity(self) -> dict:
+        return {"arm_id": self.arm_id, "n_segments": self.geometry.n_segments,
+                "servo_ids": list(self.config.servo.ids), "imu_ids": list(self.config.imu_ids),
+                "base_imu_id": self.config.base_imu_id}
+
+    def _save_calibration(self, now_s: float) -> None:
+        path = self.config.safety.calibration_file
+        if not path or self.tendon_map is None:
+            return
+        try:
+            save_calibration(path, {**self._calibration_identity(), "estimator": self.estimator.calibration(),
+                                    "tendon_zero_ticks": self.tendon_map.zero_ticks.tolist()})
+        except OSError as exc:
+            self._event("warning", "calibration_not_saved", f"cannot write {path}: {exc}; a restarted topside "
+                        "will need zeroing again", now_s=now_s)
+
+    def _load_calibration(self) -> None:
+        path = self.config.safety.calibration_file
+        if not path:
+            return
+        try:
+            data = load_calibration(path, expect=self._calibration_identity())
+            zero_ticks = np.asarray(data["tendon_zero_ticks"], dtype=float)
+            if zero_ticks.shape != (self.geometry.n_tendons,) or not np.all(np.isfinite(zero_ticks)):
+                raise CalibrationError(f"{path}: tendon_zero_ticks must be {self.geometry.n_tendons} numbers")
+            Estimator(self.geometry).restore(data["estimator"])  # checked now, applied in _try_resume
+        except FileNotFoundError:
+            return
+        except (CalibrationError, EstimationError, KeyError, TypeError, ValueError) as exc:
+            self._event("warning", "calibration_rejected", f"{exc}; zero the arm", now_s=None)
+            return
+        self._calibration = data
+        self._zero_requested = False
+
+    def _try_resume(self, now_s: float) -> None:
+        """Take back the saved zero once a valid batch and the servo positions are in: estimate where the
+        arm is, hold it there (goal = estimate, command = present tendon lengths, controller warm)."""
+        if self._last_batch_quats is None or "imu_invalid" in self.safety.causes or "imu_stale" in self.safety.causes:
+            return
+        if not self._servo_connected or "servo_fault" in self.safety.causes or not self._positions_read:
+            return
+        data, self._calibration = self._calibration, None
+        estimator = Estimator(self.geometry)
+        estimator.restore(data["estimator"])
+        tendon_map = TendonMap(self.config.servo.spool_radius_m, self.config.servo.directions,
+                               data["tendon_zero_ticks"])
+        l_now = tendon_map.length_change_from_ticks(self.motor_ticks.astype(float))
+        travel = self.config.limits.travel_max_m
+        if np.any(np.abs(l_now) > travel):
+            worst = int(np.argmax(np.abs(l_now)))
+            self._event("warning", "calibration_rejected", f"servo {self.config.servo.ids[worst]} is "
+                        f"{l_now[worst] * 1e3:+.0f} mm of tendon from its saved zero, beyond the "
+                        f"{travel * 1e3:.0f} mm travel (servos power-cycled?): zero the arm", now_s=now_s)
+            return
+        try:
+            q = estimator.estimate(self._last_batch_quats, base_imu_wxyz=self._base_quat)
+        except EstimationError as exc:
+            self._calibration = data
+            self._set_cause("imu_invalid", str(exc), now_s)
+            return
+        self.estimator, self.tendon_map = estimator, tendon_map
+        self.l_cmd = l_now
+        self.q, self.q_valid = q, True
+        self.q_goal = q.copy()
+        self.controller.reset(self.tensions)
+        self.controller.warm_start(q, l_now)
+        self.supervisor.reset(self.l_cmd)
+        self.safety.zeroed = True
+        self._event("info", "calibration_loaded", f"zero of {self.config.safety.calibration_file} taken back; "
+                    "holding where the arm stands", now_s=now_s)
         if self.config.safety.auto_zero:
             self.safety.run_requested = True
 

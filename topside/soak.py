@@ -1,9 +1,11 @@
 """``topside soak``: the split system under random set-points, faults and hostile input for a long time.
 
 Real processes on 127.0.0.1 (:class:`topside.launch.SplitSystem`: router, ``arm-twin``, ``subsea-node
---sim``, ``topside run --sim --auto-zero``) and a :class:`topside.recorder.Recorder` on ``arm/**`` into
-``OUT/soak.mcap``. One cycle: a random reachable goal (configuration space: theta per segment uniform in
-0..GOAL_THETA_MAX_DEG, phi uniform; or task space: the tip of such a configuration), wait for it, a
+--sim``, ``topside run --sim --auto-zero --calibration OUT/processes/calibration.json``: zeroed once at
+the start, and a restarted topside takes that zero back where the arm stands) and a
+:class:`topside.recorder.Recorder` on ``arm/**`` into ``OUT/soak.mcap``. One cycle: a random reachable
+goal (configuration space: theta per segment uniform in 0..GOAL_THETA_MAX_DEG, phi uniform; or task
+space: the tip of such a configuration, which the IK may reach by another one), wait for it, a
 random idle time, then one fault drawn at random (seeded) from :data:`FAULTS`, held for a random
 duration, cleared, and the return to the goal awaited. Faults run one at a time, so each detection and
 recovery is attributed to one cause.
@@ -17,7 +19,7 @@ Invariants (a :class:`Checker` subscribed to state, event, sim/truth and imu, pl
     ``servo_fault``: a rebooted servo is limp), the present positions, after HOLD_SETTLE_S for the last
     step to finish, stay within +-HOLD_TICKS_TOL of where they were then. One violation per episode.
 ``tension_below_tau_max``
-    no true tendon tension (SimTruth) above ``tau_max_N`` of the topside configuration (90 N).
+    no true tendon tension (SimTruth) above ``tau_max_N`` of the topside configuration (130 N).
 ``no_slack_while_active``
     while ACTIVE, no intact tendon reads a true tension below SLACK_N for longer than SLACK_MAX_S
     (a cut tendon is exempt until SLACK_GRACE_S after its repair).
@@ -125,8 +127,9 @@ FAULTS: dict[str, FaultKind] = {
                                "huge arrays, NaN, wrong version, wrong types, replays on every key"),
     "setpoint_flood": FaultKind(("setpoint_accepted",), False, 1000.0, 0.7,
                                 "set-points at 1 kHz for 1-3 s (limit: last one adopted after the flood)"),
-    "topside_restart": FaultKind(("zeroed",), False, 30000.0, 0.4,
-                                 "arm straightened, topside SIGTERM then started (limit: ACTIVE again)"),
+    "topside_restart": FaultKind(("calibration_loaded",), False, 30000.0, 0.4,
+                                 "topside SIGTERM then started where the arm stands, its zero taken back from "
+                                 "the calibration file, the goal sent again (limit: ACTIVE again)"),
 }
 
 
@@ -289,7 +292,8 @@ class Soak:
         self.faults: list[dict] = []
         self.expected_down: set[str] = set()
         self._down_lock = threading.Lock()
-        self.goal_tip = np.array(self.geometry.tip(np.zeros((self.geometry.n_segments, 2)))[:3, 3])
+        self.goal_q, self.goal_task = np.zeros((self.geometry.n_segments, 2)), False
+        self.goal_tip = np.array(self.geometry.tip(self.goal_q)[:3, 3])
         self.goal_id = 0
         self.goals_sent = 0
         self.goals_reached = 0
@@ -300,7 +304,12 @@ class Soak:
     def run(self) -> dict:
         self.out.mkdir(parents=True, exist_ok=True)
         t_start = time.monotonic()
-        with SplitSystem(arm_id=self.arm_id, workdir=self.out / "processes") as system:
+        # The topside keeps its zero in a file, as on the boat: a restarted one takes it back where the arm
+        # stands instead of zeroing a bent arm.
+        calibration = (self.out / "processes" / "calibration.json").resolve()
+        calibration.unlink(missing_ok=True)
+        with SplitSystem(arm_id=self.arm_id, workdir=self.out / "processes",
+                         topside_args=("--calibration", str(calibration))) as system:
             self.system = system
             system.start()
             rec_transport, transport = system.client(), system.client()
@@ -365,6 +374,7 @@ class Soak:
 
     def send_goal(self, q: np.ndarray | None = None, *, task: bool = False) -> None:
         q = self._random_q() if q is None else q
+        self.goal_q, self.goal_task = q, task
         tip = np.asarray(self.geometry.tip(q)[:3, 3], dtype=float)
         self.goal_id += 1
         if task:
@@ -631,9 +641,6 @@ class Soak:
             record["detection_ms"] = round((found - t_end) * 1e3, 1)
 
     def _fault_topside_restart(self, record: dict, t0: float) -> None:
-        # The topside zeroes where it stands: straighten first, as an operator would.
-        self.send_goal(np.zeros((self.geometry.n_segments, 2)))
-        record["straight"] = self.wait_goal(REACH_S)
         with self._down_lock:
             self.expected_down.add("topside")
         code = self.system["topside"].stop()
@@ -647,13 +654,15 @@ class Soak:
         old = self.checker.state_src
         found = self._wait(lambda: self.checker.state_src != old and self.checker.mode() == "ACTIVE",
                            FAULTS["topside_restart"].limit_ms / 1e3 + 10.0, "the restarted topside ACTIVE", 0.02)
-        zeroed = self.checker.first_event(t0, ("zeroed",))
-        if found is None or zeroed is None:
+        loaded = self.checker.first_event(t0, ("calibration_loaded",))
+        if found is None or loaded is None:
             record["detection_ms"] = None
-            record["missing"] = "not ACTIVE again" if found is None else "no zeroed event"
+            record["missing"] = "not ACTIVE again" if found is None else "no calibration_loaded event"
         else:
             record["detection_ms"] = round((found - t0) * 1e3, 1)
-        self.send_goal(np.zeros((self.geometry.n_segments, 2)))
+        record["zeroed_again"] = self.checker.first_event(t0, ("zeroed",)) is not None
+        # The new process holds where the arm stands; the operator gives it the goal again.
+        self.send_goal(self.goal_q, task=self.goal_task)
 
     # -- after the run ---------------------------------------------------------------------------------------
     def _check_gaps(self, report) -> None:

@@ -88,6 +88,8 @@ SLACK_GRACE_S = 5.0
 GOAL_THETA_MAX_DEG = 35.0
 GOAL_TIP_TOL_M = 0.03
 GOAL_SETTLE_S = 0.3
+ESTIMATE_EVERY = 25
+"""Keep the estimate-vs-truth tip error of one ArmState in this many (2 Hz at 50 Hz control)."""
 REACH_S = 25.0
 RECOVER_S = 25.0
 GAP_MARGIN_S = 2.0
@@ -172,6 +174,9 @@ class Checker:
         self._episode_ref: list[int] | None = None
         self._episode_failed = False
         self.max_hold_drift_ticks = 0
+        self.estimate_errors: list[tuple[float, float]] = []
+        """(time, |topside's tip estimate - twin's true tip| in m) while ACTIVE, one every ESTIMATE_EVERY states."""
+        self._states = 0
         self._handles = [transport.subscribe(keys.state(arm_id), self._on),
                          transport.subscribe(keys.event(arm_id), self._on),
                          transport.subscribe(keys.sim(arm_id, "truth"), self._on),
@@ -204,6 +209,10 @@ class Checker:
         if st.mode != "HOLD":
             self.last_not_hold = now
         self.state, self.state_src = st, st.src
+        self._states += 1
+        if st.mode == "ACTIVE" and self.truth is not None and len(st.tip_xyz_m) == 3 \
+                and self._states % ESTIMATE_EVERY == 0:
+            self.estimate_errors.append((now, float(np.linalg.norm(np.subtract(st.tip_xyz_m, self.truth.tip_xyz_m)))))
         imu_bad = any(f.startswith(("imu_stale", "imu_invalid")) for f in st.faults)
         servo = any(f.startswith("servo_fault") for f in st.faults)
         if st.mode == "ACTIVE" or not imu_bad or servo or not st.motor_ticks:
@@ -665,6 +674,19 @@ class Soak:
         self.send_goal(self.goal_q, task=self.goal_task)
 
     # -- after the run ---------------------------------------------------------------------------------------
+    def _estimate_error_summary(self) -> dict:
+        """How far the topside's estimate is from the truth, and whether that grows over the run (a zero
+        that drifts with the faults would show as a later median above the first)."""
+        errors = self.checker.estimate_errors
+        if not errors:
+            return {}
+        t = np.array([a for a, _ in errors])
+        mm = np.array([b for _, b in errors]) * 1e3
+        first, last = mm[t <= t[0] + 300.0], mm[t >= t[-1] - 300.0]
+        return {"p50": round(float(np.median(mm)), 1), "p99": round(float(np.percentile(mm, 99)), 1),
+                "max": round(float(mm.max()), 1), "p50_first_5_min": round(float(np.median(first)), 1),
+                "p50_last_5_min": round(float(np.median(last)), 1), "samples": int(mm.size)}
+
     def _check_gaps(self, report) -> None:
         """A gap inside a fault's window is explained by it; a short gap on a best-effort stream outside
         every window is a congestion drop (counted, not a violation); anything else is a violation."""
@@ -711,6 +733,7 @@ class Soak:
             "goals": {"sent": self.goals_sent, "reached_before_fault": self.goals_reached},
             "max_true_tension_N": round(self.checker.max_tension_N, 2),
             "max_hold_drift_ticks": self.checker.max_hold_drift_ticks,
+            "estimate_tip_error_mm": self._estimate_error_summary(),
             "recording": {"path": str(self.out / "soak.mcap"), "messages": report.messages,
                           "gaps": len(report.gaps), "missing": report.missing, "malformed": report.malformed,
                           "duplicates": report.duplicates, "publisher_restarts": len(report.restarts),
@@ -755,7 +778,8 @@ def markdown(summary: dict) -> str:
               f"{rec['duplicates']} duplicates, {rec['publisher_restarts']} publisher restarts.",
               f"Worst lease expiry of a frozen subsea node: {summary['worst_lease_expiry_ms']} ms. "
               f"Max true tension {summary['max_true_tension_N']} N; max drift in an IMU hold "
-              f"{summary['max_hold_drift_ticks']} ticks."]
+              f"{summary['max_hold_drift_ticks']} ticks.",
+              f"Tip estimate vs the twin's truth while ACTIVE (mm): {summary['estimate_tip_error_mm']}."]
     for name, details in summary["violation_details"].items():
         lines += ["", f"## {name}", *[f"- {d}" for d in details]]
     return "\n".join(lines) + "\n"

@@ -331,3 +331,28 @@ def test_the_saved_zero_follows_a_servo_reboot(tmp_path):
         assert topside.safety.mode == "ACTIVE"
     finally:
         system.close()
+
+
+def test_on_the_boat_a_restarted_topside_waits_in_ready_with_the_saved_zero(tmp_path):
+    """Without auto_zero (the deployed service), a crash-restarted topside takes the zero back, holds the
+    motors where they are and waits for an operator's run: no motion on its own."""
+    path = tmp_path / "calibration.json"
+    config = TopsideConfig().replace(safety={"calibration_file": str(path)}).validate()
+    system = _started(config)
+    try:
+        system.goto_config(degrees_to_q((-45, -45, -45), (40, 10, 35)))
+        system.run_for(10.0)
+        goals, bent_true = _goals(system), np.asarray(system.twin.q).copy()
+        topside = system.restart_topside(config.replace(safety={"auto_zero": False}))
+        system.run_for(2.0)
+        assert topside.safety.mode == "READY" and topside.safety.zeroed
+        assert _goals(system) == goals
+        system.mode("run")
+        system.run_for(0.3)
+        assert topside.safety.mode == "ACTIVE"
+        assert np.max(np.abs(np.asarray(_goals(system)) - goals)) < 100  # 1.5 mm of tendon: no jump
+        assert np.max(_kappa_error_deg(np.asarray(system.twin.q), bent_true)) < 0.5
+        system.run_for(2.0)
+        assert np.max(_kappa_error_deg(np.asarray(system.twin.q), bent_true)) < 1.0
+    finally:
+        system.close()

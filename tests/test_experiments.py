@@ -62,6 +62,13 @@ def test_short_task_and_disturbance_runs_both_controllers(tmp_path):
     assert _finite(d["max_deviation_deg"]) and _finite(d["residual_deg"])
     assert max(d["max_deviation_deg"]) > 0.0
     assert (out / "disturbance_improved.png").exists()
+    # The arm's own sag with the motors locked bounds any controller: after one control period it has
+    # begun, it only grows over the watch, and the controlled arm never sags further than the locked one.
+    locked = d["locked_motors"]
+    first, worst = locked["deviation_after_one_control_period_deg"], locked["max_deviation_deg"]
+    assert max(first) > 1.0 and all(w >= f for w, f in zip(worst, first, strict=True))
+    assert max(d["max_deviation_deg"]) <= max(worst) + 0.5
+    assert "motors locked" in (out / "report.md").read_text()
 
 
 def _synthetic(err_deg_of_t) -> Recording:

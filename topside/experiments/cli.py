@@ -7,6 +7,7 @@ Lockstep virtual time by default (deterministic for a seed; ``--jobs`` processes
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -110,6 +111,13 @@ def run(which: str, controller: str, *, plant: Plant, plant_name: str, trials: i
               "errors_measured_on": "twin truth q_true against q_d (the estimate's errors under 'estimate')",
               "wall_time_s": round(wall_s, 1)}
     runs = {c: report.controller_report(results, c, header) for c in controllers}
+    if "disturbance" in experiments:
+        # The same payload on the same plant with the motors locked: the bound on any law's max deviation.
+        from topside.experiments.disturbance import locked_motor_baseline
+
+        locked = locked_motor_baseline(dataclasses.replace(plant, seed=seed))
+        for r in runs.values():
+            r["disturbance"]["locked_motors"] = locked
     if len(controllers) == 1:
         full = runs[controllers[0]]
     else:

@@ -46,6 +46,48 @@ def windows(phase_s: float, seed: int, pushes: int = 4) -> list[Window]:
     return plan
 
 
+LOCKED_MASS_KG = 0.3
+LOCKED_SETTLE_S = 20.0
+LOCKED_WATCH_S = 1.0
+
+
+def locked_motor_baseline(plant, controller: str = "improved", mass_kg: float = LOCKED_MASS_KG) -> dict:
+    """The arm's own answer to the payload, the bound on any controller's max deviation: hold q_d under
+    control, then stop the topside (every servo holds its last goal) and attach ``mass_kg`` at the tip.
+    Reports the deviation per variable after one control period (what the arm does before a controller
+    can have acted on the first sample of the load) and over ``LOCKED_WATCH_S``, in lockstep."""
+    from topside.config import TopsideConfig
+    from topside.harness import LockstepSystem
+
+    config = TopsideConfig().replace(control={"controller": controller})
+    q_d = disturbance_q()
+    period_s = 1.0 / config.control.rate_hz
+    with LockstepSystem(config, plant) as system:
+        system.run_for(3.0)
+        system.goto_config(q_d)
+        system.run_for(LOCKED_SETTLE_S)
+        before = np.degrees(np.abs(m.config_error(np.asarray(system.twin.q)[None], q_d[None])[0])).reshape(-1)
+        system.paused.add("topside")
+        system.sim_command("payload", mass_kg=mass_kg)
+        step_s = 0.005
+        t, dev = [], []
+        while system.runner.now_s < LOCKED_SETTLE_S + 3.0 + LOCKED_WATCH_S:
+            system.run_for(step_s)
+            t.append(len(t) * step_s + step_s)
+            dev.append(np.degrees(np.abs(m.config_error(np.asarray(system.twin.q)[None], q_d[None])[0])).reshape(-1))
+    t, dev = np.array(t), np.array(dev)
+    def at(seconds: float) -> list[float]:
+        return dev[min(int(np.searchsorted(t, seconds - 1e-9)), len(t) - 1)].tolist()
+
+    return {"mass_kg": mass_kg, "control_period_s": period_s, "watch_s": LOCKED_WATCH_S,
+            "deviation_before_deg": before.tolist(),
+            "deviation_after_one_control_period_deg": at(period_s),
+            "deviation_at_ms": {str(ms): at(ms / 1e3) for ms in (10, 20, 50, 100)},
+            "max_deviation_deg": dev.max(axis=0).tolist(),
+            "what": "motors locked (topside stopped) while the payload is attached: the arm's own sag, which no "
+                    "controller can undo within its first control period"}
+
+
 def variable_names(n_segments: int) -> list[str]:
     return [f"{v}{i + 1}" for i in range(n_segments) for v in ("phi", "theta")]
 

@@ -164,8 +164,19 @@ def _run_markdown(run: dict) -> list[str]:
                   "| max deviation (deg) | " + " | ".join(_f(v) for v in d["max_deviation_deg"]) + " |",
                   "| recovery to 1 deg (s) | " + " | ".join("never" if v is None else _f(v, 1)
                                                             for v in d["recovery_s"]) + " |",
-                  "| residual, RMS of last 5 s (deg) | " + " | ".join(_f(v) for v in d["residual_deg"]) + " |", "",
-                  "Every phase of trial 1 (max deviation / recovery s / residual, worst variable):", "",
+                  "| residual, RMS of last 5 s (deg) | " + " | ".join(_f(v) for v in d["residual_deg"]) + " |", ""]
+        locked = d.get("locked_motors")
+        if locked:
+            period_ms = locked["control_period_s"] * 1e3
+            lines += ["The same 300 g on the same plant with the motors locked (topside stopped, every servo "
+                      "holding its goal): the arm's own sag, the bound on any controller's max deviation. By the "
+                      f"end of the first control period ({period_ms:.0f} ms) the arm has bent this far before a "
+                      "command computed from the load can reach a servo:", "",
+                      "| motors locked | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+            for ms, values in locked["deviation_at_ms"].items():
+                lines.append(f"| after {ms} ms (deg) | " + " | ".join(_f(v) for v in values) + " |")
+            lines += ["| max over 1 s (deg) | " + " | ".join(_f(v) for v in locked["max_deviation_deg"]) + " |", ""]
+        lines += ["Every phase of trial 1 (max deviation / recovery s / residual, worst variable):", "",
                   "| phase | max dev (deg) | worst var | recovery (s) | residual (deg) |", "|---|---|---|---|---|"]
         for p in d["per_trial"][0]["phases"]:
             j = max(range(len(names)), key=lambda k, p=p: p["max_deviation_deg"][k])

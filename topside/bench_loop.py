@@ -11,7 +11,10 @@ Two figures (issue 6):
   turning), control at the IMU rate so every tick is a control cycle; median and p99 after a warm-up.
 * end-to-end latency over Zenoh on 127.0.0.1 with the real processes (``arm-twin``, ``subsea-node
   --sim``, ``topside run --sim``): ``ImuBatch`` read time on the subsea side to goal positions written
-  by the topside, p50 and p99, and the deadlines missed, from ``topside run --stats-json``.
+  by the topside, p50 and p99, from ``topside run --stats-json``; and the deadlines missed (a batch whose
+  goals came later than one control period after its read, or never; a read the subsea node skipped),
+  each set against the stalls that bare SCHED_FIFO sleepers, one per CPU (:func:`stall_probe`), saw in the
+  same run: a virtual machine that pauses misses deadlines that no code can keep.
 """
 
 from __future__ import annotations

@@ -37,13 +37,16 @@ class ControlConfig:
     kp: float = 0.6
     """Improved: proportional gain on the curvature error (tendon length per tendon length)."""
     ki_per_s: float = 8.0
+    """Improved: integral gain (1/s) on the curvature error."""
     kd_s: float = 0.3
     """Improved: derivative gain (s) on the filtered curvature error (brakes stick-slip jumps)."""
-    """Improved: integral gain (1/s) on the curvature error."""
     reference_rate_deg_s: float = 20.0
     """Improved: a new goal is approached along a ramp of this rate per segment (0 = step)."""
     error_filter_s: float = 0.3
     """Improved: time constant of the low-pass on the curvature error (0 = none)."""
+    error_bypass_deg: float = 1.5
+    """Improved: a segment's curvature error that jumps this far from its filtered value passes unfiltered
+    (a payload or a push is acted on at once; IMU noise stays filtered). 0 = always filtered."""
     integral_deadband_deg: float = 0.15
     """Improved: curvature error (per segment) below which the integral holds still."""
     integral_zone_deg: float = 2.0

@@ -164,6 +164,9 @@ class ImprovedController(Controller):
             self._error_f = error.copy()
         else:
             self._error_f += (dt_s / (c.error_filter_s + dt_s)) * (error - self._error_f)
+            if c.error_bypass_deg > 0.0:
+                jump = np.linalg.norm((error - self._error_f).reshape(-1, 2), axis=1) > math.radians(c.error_bypass_deg)
+                self._error_f[jump.repeat(2)] = error[jump.repeat(2)]
         error = self._error_f
         # The dead band shrinks for a gently bent segment (theta_d below 20 deg): there a curvature error is a
         # large phi error, and such a segment carries little tendon load, so little stiction to hunt on.

@@ -36,7 +36,7 @@ class ControlConfig:
     """Tension rule: reel-in per newton below ``tau_min`` per cycle."""
     kp: float = 0.6
     """Improved: proportional gain on the curvature error (tendon length per tendon length)."""
-    ki_per_s: float = 8.0
+    ki_per_s: float = 4.0
     """Improved: integral gain (1/s) on the curvature error."""
     kd_s: float = 0.3
     """Improved: derivative gain (s) on the filtered curvature error (brakes stick-slip jumps)."""

@@ -44,9 +44,11 @@ class ControlConfig:
     """Improved: a new goal is approached along a ramp of this rate per segment (0 = step)."""
     error_filter_s: float = 0.3
     """Improved: time constant of the low-pass on the curvature error (0 = none)."""
-    error_bypass_deg: float = 1.5
+    error_bypass_deg: float = 0.0
     """Improved: a segment's curvature error that jumps this far from its filtered value passes unfiltered
-    (a payload or a push is acted on at once; IMU noise stays filtered). 0 = always filtered."""
+    (a payload or a push is acted on at once; IMU noise stays filtered). 0 = always filtered, the default:
+    at 1.5 the 300 g max deviation fell from 9.6 to 7.5-7.8 deg, but after a tendon repair the jump it passes
+    left the antagonist slack for 1.2-1.3 s against 0.5 s (lockstep), and 3 times over 2 s in a 30 min soak."""
     integral_deadband_deg: float = 0.15
     """Improved: curvature error (per segment) below which the integral holds still."""
     integral_zone_deg: float = 2.0

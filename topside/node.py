@@ -519,13 +519,14 @@ class TopsideNode:
             zero_ticks = np.asarray(data["tendon_zero_ticks"], dtype=float)
             if zero_ticks.shape != (self.geometry.n_tendons,) or not np.all(np.isfinite(zero_ticks)):
                 raise CalibrationError(f"{path}: tendon_zero_ticks must be {self.geometry.n_tendons} numbers")
-            Estimator(self.geometry).restore(data["estimator"])  # checked now, applied in _try_resume
+            estimator = Estimator(self.geometry)
+            estimator.restore(data["estimator"])  # checked now, applied in _try_resume
         except FileNotFoundError:
             return
         except (CalibrationError, EstimationError, KeyError, TypeError, ValueError) as exc:
             self._event("warning", "calibration_rejected", f"{exc}; zero the arm", now_s=None)
             return
-        self._calibration = data
+        self._calibration = {**data, "restored": estimator}
         self._zero_requested = False
 
     def _try_resume(self, now_s: float) -> None:
@@ -536,8 +537,7 @@ class TopsideNode:
         if not self._servo_connected or "servo_fault" in self.safety.causes or not self._positions_read:
             return
         data, self._calibration = self._calibration, None
-        estimator = Estimator(self.geometry)
-        estimator.restore(data["estimator"])
+        estimator = data["restored"]
         tendon_map = TendonMap(self.config.servo.spool_radius_m, self.config.servo.directions,
                                data["tendon_zero_ticks"])
         l_now = tendon_map.length_change_from_ticks(self.motor_ticks.astype(float))

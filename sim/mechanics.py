@@ -14,6 +14,9 @@ State: ``k`` (n, 2), ``k_i = theta_i (cos phi_i, sin phi_i)``. Generalised force
 - overdamped motion: ``dk_i/dt = (|Q_i| - D) Q_i/|Q_i| / (K_i damping_time)``, explicit sub-steps whose
   length is bounded by the stiffest mode (largest eigenvalue of ``C^-1 (K + k_t J^T J)``), so any control
   step is stable.
+
+With ``mechanics.inertia = true`` the same forces drive a second-order model with mass, added mass and
+drag instead (``sim.inertia``); this class keeps the loads, the tendons and the friction band for both.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import math
 
 import numpy as np
 
+from sim.inertia import InertialDynamics
 from sim.plant import Plant
 from topside.kinematics import ArmGeometry, bend_rotation, chain, segment_rotations
 
@@ -329,6 +333,8 @@ class ArmMechanics:
         self._ext_version = 0
         self._ext_cached_version = -1
         self._active: tuple[int, ...] = ()
+        self.inertial = InertialDynamics(self, m, m.water_density_kg_m3) if m.inertia else None
+        """The second-order integrator (``mechanics.inertia``), or None for the quasi-static model."""
         self.set_tip_payload(m.tip_payload_kg)
 
     # -- loads ----------------------------------------------------------------------------------------
@@ -338,6 +344,8 @@ class ArmMechanics:
             raise ValueError(f"mass_kg must be >= 0, got {mass_kg!r}")
         self._payload_N = mass_kg * G_M_S2 * self.buoyancy_factor
         self._pt_force[-1, -1] = self._payload_N * self.gravity_dir
+        if self.inertial is not None:
+            self.inertial.set_payload(mass_kg)
         self._ext_version += 1
         self._update_step_bound()
 
@@ -432,6 +440,15 @@ class ArmMechanics:
             beyond_m[:-1] = np.cumsum(moment[:0:-1], axis=0)[::-1]
             beyond_f[:-1] = np.cumsum(total[:0:-1], axis=0)[::-1]
         beyond_m -= _cross(pos_0[1:], beyond_f)
+        jac = self._tip_twists(k, b, a_s, b_s, c)
+        beyond = np.stack([beyond_m, beyond_f], axis=1) @ rot_0[:-1]  # rows: R^T M, R^T F (n, 2, 3)
+        q += np.einsum("nji,ni->nj", jac[:, :, :3], beyond[:, 0]) + np.einsum("nji,ni->nj", jac[:, :, 3:], beyond[:, 1])
+        return q
+
+    def _tip_twists(self, k: np.ndarray, b, a_s, b_s, c) -> np.ndarray:
+        """``d(tip frame of segment i)/d k_i`` in segment i's base frame (n, 2, 6): per coordinate of ``k_i``,
+        the angular (first 3) and linear (last 3) velocity of its tip."""
+        n = self.n
         kx, ky = k[:, 0], k[:, 1]
         # Left Jacobian of exp at w = (-ky, kx, 0): I + b [w]x + c [w]x^2; dw/dk = [[0, -1], [1, 0], [0, 0]].
         wx, wy = -ky, kx
@@ -449,9 +466,32 @@ class ArmMechanics:
         jac[:, 1, 3] = jac[:, 0, 4]
         jac[:, 1, 4] = length * (b + 2.0 * b_s * ky * ky)
         jac[:, 1, 5] = length * (2.0 * a_s * ky)
-        beyond = np.stack([beyond_m, beyond_f], axis=1) @ rot_0[:-1]  # rows: R^T M, R^T F (n, 2, 3)
-        q += np.einsum("nji,ni->nj", jac[:, :, :3], beyond[:, 0]) + np.einsum("nji,ni->nj", jac[:, :, 3:], beyond[:, 1])
-        return q
+        return jac
+
+    def point_jacobians(self, k: np.ndarray, frac: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Base-frame positions (n, P, 3) of arc points at fractions ``frac`` (n, P) and ``dp/dk`` (n, P, 3, 2n).
+
+        A point on segment i moves with ``k_i`` by its arc's own derivative and with every proximal ``k_j``
+        (j < i) rigidly, by ``v_j + w_j x (p - o_{j+1})`` (the twist of segment j's tip, ``_tip_twists``).
+        """
+        n = self.n
+        _, rot_0, pos_0, (a, b, a_s, b_s, c) = self._frames(k)
+        local, g = self._local_point(k, frac)
+        rb = rot_0[:-1]
+        points = pos_0[:-1, None, :] + np.matmul(local, rb.transpose(0, 2, 1))
+        twist = self._tip_twists(k, b, a_s, b_s, c)
+        omega = np.einsum("jxy,jay->jax", rb, twist[:, :, :3])  # (n, 2, 3) base frame
+        vel = np.einsum("jxy,jay->jax", rb, twist[:, :, 3:])
+        jac = np.zeros(points.shape + (n, 2))
+        # its own arc: R_i g
+        own = np.einsum("ixy,ipya->ipxa", rb, g)
+        idx = np.arange(n)
+        jac[idx, :, :, idx, :] = own
+        for j in range(n - 1):
+            rel = points[j + 1:] - pos_0[j + 1]  # (m, P, 3)
+            for ax in range(2):
+                jac[j + 1:, :, :, j, ax] = vel[j, ax] + _cross(omega[j, ax], rel)
+        return points, jac.reshape(points.shape + (2 * n,))
 
     def point_positions(self, k: np.ndarray, frac: np.ndarray) -> np.ndarray:
         """Base-frame positions (n, P, 3) of arc points at fractions ``frac`` (n, P) of each segment."""
@@ -520,6 +560,9 @@ class ArmMechanics:
         multiply-adds, where numpy's per-call overhead would dominate.
         """
         self.free_length_m[:] = free_length_m
+        if self.inertial is not None:
+            self.inertial.advance(dt_s, self._external(time_s).reshape(-1), self.dead_band_Nm)
+            return
         n_sub = max(1, math.ceil(dt_s * self._lambda_max / _SUBSTEP_SAFETY))
         h = dt_s / n_sub
         q_ext = self._external(time_s).ravel().tolist()

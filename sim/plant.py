@@ -47,6 +47,11 @@ class Mechanics:
     kinetic_friction_ratio: float = 0.7
     stick_speed_rad_s: float = 0.005
     damping_time_s: float = 0.25
+    inertia: bool = False
+    segment_mass_kg: tuple[float, ...] = (0.2, 0.2, 0.2)
+    added_mass_kg_per_m: float = 3.02
+    drag_coefficient: float = 1.2
+    drag_diameter_m: float = 0.062
     segment_wet_weight_N: tuple[float, ...] = (0.35, 0.35, 0.35)
     gravity_dir_base: tuple[float, float, float] = (0.0, 0.0, -1.0)
     mass_points_per_segment: int = 4
@@ -165,7 +170,20 @@ _SCHEMA: list[tuple[str, str, str, float, float, bool, str, str]] = [
     ("mechanics", "stick_speed_rad_s", "float", 0.0, 10.0, False, "rad/s",
      "a sliding segment sticks again once it bends slower than this (stiction re-engages)"),
     ("mechanics", "damping_time_s", "float", 0.0, 100.0, True, "s",
-     "overdamped motion in water: dk/dt = excess / (K * damping_time); relaxation time of a free segment"),
+     "viscous loss in the TPU hinges, C = K * damping_time (quasi-static model: dk/dt = excess / C, the"
+     " relaxation time of a free segment)"),
+    ("mechanics", "inertia", "bool", 0.0, 1.0, False, "-",
+     "true: second-order motion with the arm's and the entrained water's inertia and quadratic drag"
+     " (sim.inertia; about 10x slower to simulate). false: the quasi-static model, whose arm has no inertia"
+     " and so moves at once under a step load (300 g locked: 8.6 deg in 20 ms, against 0.2 deg with inertia)"),
+    ("mechanics", "segment_mass_kg", "flist", 0.0, 100.0, False, "kg",
+     "dry mass per segment: paper, 16 beads of 10 g, plus the NiTi rod, TPU hinges and plugs, IMU in resin"),
+    ("mechanics", "added_mass_kg_per_m", "float", 0.0, 1000.0, False, "kg/m",
+     "water moved with the arm per metre: a cylinder of the bead width, rho pi d^2 / 4 = 3.02 kg/m at 62 mm"),
+    ("mechanics", "drag_coefficient", "float", 0.0, 10.0, False, "-",
+     "quadratic drag of the beaded arm across the flow: 1.2 (a circular cylinder at Re 10^3-10^5)"),
+    ("mechanics", "drag_diameter_m", "float", 0.0, 1.0, False, "m",
+     "frontal width in the drag law: paper, 62 mm beads"),
     ("mechanics", "segment_wet_weight_N", "flist", -100.0, 100.0, False, "N",
      "weight minus buoyancy per segment: 16 PLA beads of 10 g (rho 1.24) -> 0.30 N, NiTi rod, resin"),
     ("mechanics", "gravity_dir_base", "vec3", -1.0, 1.0, False, "-",

@@ -112,7 +112,7 @@ def run(which: str, controller: str, *, plant: Plant, plant_name: str, trials: i
               "wall_time_s": round(wall_s, 1)}
     runs = {c: report.controller_report(results, c, header) for c in controllers}
     if "disturbance" in experiments:
-        # The same payload on the same plant with the motors locked: the bound on any law's max deviation.
+        # The same payload on the same plant with the motors locked: what any law starts from.
         from topside.experiments.disturbance import locked_motor_baseline
 
         locked = locked_motor_baseline(dataclasses.replace(plant, seed=seed))

@@ -52,7 +52,7 @@ LOCKED_WATCH_S = 1.0
 
 
 def locked_motor_baseline(plant, controller: str = "improved", mass_kg: float = LOCKED_MASS_KG) -> dict:
-    """The arm's own answer to the payload, the bound on any controller's max deviation: hold q_d under
+    """The arm's own answer to the payload, what any controller starts from: hold q_d under
     control, then stop the topside (every servo holds its last goal) and attach ``mass_kg`` at the tip.
     Reports the deviation per variable after one control period (what the arm does before a controller
     can have acted on the first sample of the load) and over ``LOCKED_WATCH_S``, in lockstep."""

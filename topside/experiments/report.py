@@ -169,9 +169,11 @@ def _run_markdown(run: dict) -> list[str]:
         if locked:
             period_ms = locked["control_period_s"] * 1e3
             lines += ["The same 300 g on the same plant with the motors locked (topside stopped, every servo "
-                      "holding its goal): the arm's own sag, the bound on any controller's max deviation. By the "
-                      f"end of the first control period ({period_ms:.0f} ms) the arm has bent this far before a "
-                      "command computed from the load can reach a servo:", "",
+                      "holding its goal): the arm's own sag. By the end of the first control period "
+                      f"({period_ms:.0f} ms) the arm has bent this far before a command computed from the load "
+                      "can reach a servo; on the quasi-static twin (`mechanics.inertia = false`, no inertia) "
+                      "that is most of the sag, with inertia (`deploy/plants/inertial.toml`) a small part of it:",
+                      "",
                       "| motors locked | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
             for ms, values in locked["deviation_at_ms"].items():
                 lines.append(f"| after {ms} ms (deg) | " + " | ".join(_f(v) for v in values) + " |")

@@ -58,8 +58,8 @@ class InertialDynamics:
         n_pts = m.mass_points_per_segment
         lengths = mech.lengths_m
         # Mass points: n_pts per segment at (j + 1/2) / n_pts of the arc, and each segment's tip (fraction 1),
-        # which carries mass only on the last segment: the payload (``set_payload``).
-        self._frac = np.concatenate([np.tile((np.arange(n_pts) + 0.5) / n_pts, (n, 1)), np.ones((n, 1))], axis=1)
+        # which carries mass only on the last segment: the payload (``set_payload``). The weights' points.
+        self._frac = mech._pt_frac
         per_point = (np.asarray(m.segment_mass_kg) + m.added_mass_kg_per_m * lengths) / n_pts
         self._point_mass = np.zeros((n, n_pts + 1))
         self._point_mass[:, :n_pts] = per_point[:, None]
@@ -141,7 +141,7 @@ class InertialDynamics:
         sliding = mech.sliding.copy()
         kt = mech.tendon_stiffness * mech.intact
         offset = mech.rest_length_m - mech.free_length_m
-        if not sliding.any() and not v.any() and self._at_rest(k, q_ext, bands_of, kt, offset):
+        if not sliding.any() and not v.any() and self._at_rest(k, q_ext, bands_of):
             return False
         n_sub = max(1, math.ceil(dt_s / _MAX_SUBSTEP_S - 1e-9))
         h = dt_s / n_sub
@@ -181,7 +181,7 @@ class InertialDynamics:
             self.sub_steps += 1
             if not sliding.any():
                 v[:] = 0.0
-                if self._at_rest(k, q_ext, bands_of, kt, offset):
+                if self._at_rest(k, q_ext, bands_of):
                     break
         self.v = v
         mech.sliding[:] = sliding
@@ -216,10 +216,10 @@ class InertialDynamics:
                 return dv
         return dv
 
-    def _at_rest(self, k: np.ndarray, q_ext: np.ndarray, bands_of, kt: np.ndarray, offset: np.ndarray) -> bool:
+    def _at_rest(self, k: np.ndarray, q_ext: np.ndarray, bands_of) -> bool:
         """True when every segment is still and its net moment lies inside its sticking band."""
         mech = self.mech
-        tau = kt * np.maximum(mech.jacobian @ k + offset, 0.0)
+        tau = mech.tensions_N(k.reshape(self.n, 2))
         force = (q_ext - self._stiffness2 * k - mech.jacobian_t @ tau).reshape(self.n, 2)
         band = bands_of(tau)
         return bool((np.hypot(force[:, 0], force[:, 1]) <= band).all())

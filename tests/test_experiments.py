@@ -69,6 +69,9 @@ def test_short_task_and_disturbance_runs_both_controllers(tmp_path):
     assert max(first) > 1.0 and all(w >= f for w, f in zip(worst, first, strict=True))
     assert max(d["max_deviation_deg"]) <= max(worst) + 0.5
     assert "motors locked" in (out / "report.md").read_text()
+    # Servos sent to the loaded goals at the instant the load lands do better than locked ones, never worse.
+    oracle = d["feedforward_oracle"]["max_deviation_deg"]
+    assert max(oracle) < max(worst) and "feed-forward oracle" in (out / "report.md").read_text()
 
 
 def _synthetic(err_deg_of_t) -> Recording:

@@ -113,11 +113,14 @@ def run(which: str, controller: str, *, plant: Plant, plant_name: str, trials: i
     runs = {c: report.controller_report(results, c, header) for c in controllers}
     if "disturbance" in experiments:
         # The same payload on the same plant with the motors locked: what any law starts from.
-        from topside.experiments.disturbance import locked_motor_baseline
+        # And the best these servos can do: sent to the loaded hold's goals at the instant the load lands.
+        from topside.experiments.disturbance import feedforward_oracle, locked_motor_baseline
 
-        locked = locked_motor_baseline(dataclasses.replace(plant, seed=seed))
+        seeded = dataclasses.replace(plant, seed=seed)
+        locked, oracle = locked_motor_baseline(seeded), feedforward_oracle(seeded)
         for r in runs.values():
             r["disturbance"]["locked_motors"] = locked
+            r["disturbance"]["feedforward_oracle"] = oracle
     if len(controllers) == 1:
         full = runs[controllers[0]]
     else:

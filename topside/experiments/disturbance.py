@@ -51,31 +51,59 @@ LOCKED_SETTLE_S = 20.0
 LOCKED_WATCH_S = 1.0
 
 
-def locked_motor_baseline(plant, controller: str = "improved", mass_kg: float = LOCKED_MASS_KG) -> dict:
-    """The arm's own answer to the payload, what any controller starts from: hold q_d under
-    control, then stop the topside (every servo holds its last goal) and attach ``mass_kg`` at the tip.
-    Reports the deviation per variable after one control period (what the arm does before a controller
-    can have acted on the first sample of the load) and over ``LOCKED_WATCH_S``, in lockstep."""
+ORACLE_HOLD_S = 25.0
+ORACLE_WATCH_S = 3.0
+
+
+def _deviation_deg(system, q_d: np.ndarray) -> np.ndarray:
+    """|truth - q_d| per variable (phi wrapped), degrees, flattened (phi1, theta1, ...)."""
+    return np.degrees(np.abs(m.config_error(np.asarray(system.twin.q)[None], q_d[None])[0])).reshape(-1)
+
+
+def _held_system(plant, controller: str):
+    """A lockstep system holding q_d under control after ``LOCKED_SETTLE_S``, and ``q_d``."""
     from topside.config import TopsideConfig
     from topside.harness import LockstepSystem
 
     config = TopsideConfig().replace(control={"controller": controller})
     q_d = disturbance_q()
-    period_s = 1.0 / config.control.rate_hz
-    with LockstepSystem(config, plant) as system:
+    system = LockstepSystem(config, plant)
+    try:
         system.run_for(3.0)
         system.goto_config(q_d)
         system.run_for(LOCKED_SETTLE_S)
-        before = np.degrees(np.abs(m.config_error(np.asarray(system.twin.q)[None], q_d[None])[0])).reshape(-1)
+    except BaseException:
+        system.close()
+        raise
+    return system, q_d
+
+
+def _watch(system, q_d: np.ndarray, seconds: float) -> tuple[np.ndarray, np.ndarray]:
+    """The deviation after every base step of the lockstep runner (the twin's 10 ms) for ``seconds``, with
+    the time since the start of the watch, read from the runner's clock."""
+    runner = system.runner
+    start_s = runner.now_s
+    t, dev = [], []
+    while runner.now_s < start_s + seconds - 1e-9:
+        runner.step()
+        t.append(runner.now_s - start_s)
+        dev.append(_deviation_deg(system, q_d))
+    return np.array(t), np.array(dev)
+
+
+def locked_motor_baseline(plant, controller: str = "improved", mass_kg: float = LOCKED_MASS_KG) -> dict:
+    """The arm's own answer to the payload, what any controller starts from: hold q_d under
+    control, then stop the topside (every servo holds its last goal) and attach ``mass_kg`` at the tip.
+    Reports the deviation per variable after one control period (what the arm does before a controller
+    can have acted on the first sample of the load) and over ``LOCKED_WATCH_S``, in lockstep."""
+    system, q_d = _held_system(plant, controller)
+    with system:
+        period_s = 1.0 / system.config.control.rate_hz
+        before = _deviation_deg(system, q_d)
         system.paused.add("topside")
         system.sim_command("payload", mass_kg=mass_kg)
-        step_s = 0.005
-        t, dev = [], []
-        while system.runner.now_s < LOCKED_SETTLE_S + 3.0 + LOCKED_WATCH_S:
-            system.run_for(step_s)
-            t.append(len(t) * step_s + step_s)
-            dev.append(np.degrees(np.abs(m.config_error(np.asarray(system.twin.q)[None], q_d[None])[0])).reshape(-1))
-    t, dev = np.array(t), np.array(dev)
+        t, dev = _watch(system, q_d, LOCKED_WATCH_S)
+
     def at(seconds: float) -> list[float]:
         return dev[min(int(np.searchsorted(t, seconds - 1e-9)), len(t) - 1)].tolist()
 
@@ -86,6 +114,33 @@ def locked_motor_baseline(plant, controller: str = "improved", mass_kg: float = 
             "max_deviation_deg": dev.max(axis=0).tolist(),
             "what": "motors locked (topside stopped) while the payload is attached: the arm's own sag, which no "
                     "controller can undo within its first control period"}
+
+
+def feedforward_oracle(plant, controller: str = "improved", mass_kg: float = LOCKED_MASS_KG) -> dict:
+    """The best these servos can do against the payload: hold q_d with ``mass_kg`` attached for
+    ``ORACLE_HOLD_S`` and keep the servo goals it ends at; release it and hold again; then stop the topside and,
+    at the instant the mass is attached once more, send every servo straight to the kept goals (it moves at its
+    profile limits). No feedback law can answer sooner than that, nor know the load better; its max deviation
+    over ``ORACLE_WATCH_S`` is what a law could reach at best with these servos, in lockstep."""
+    system, q_d = _held_system(plant, controller)
+    with system:
+        ids = list(system.config.servo.ids)
+        system.sim_command("payload", mass_kg=mass_kg)
+        system.run_for(ORACLE_HOLD_S)
+        loaded = {i: system.servo_bus.read_register(i, "goal_position") for i in ids}
+        held_loaded = _deviation_deg(system, q_d)
+        system.sim_command("payload", mass_kg=0.0)
+        system.run_for(ORACLE_HOLD_S)
+        system.paused.add("topside")
+        system.sim_command("payload", mass_kg=mass_kg)
+        system.servo_bus.write_goal_ticks(loaded)
+        t, dev = _watch(system, q_d, ORACLE_WATCH_S)
+    return {"mass_kg": mass_kg, "watch_s": ORACLE_WATCH_S, "hold_s": ORACLE_HOLD_S,
+            "max_deviation_deg": dev.max(axis=0).tolist(),
+            "at_s": [float(t[j]) for j in dev.argmax(axis=0)],
+            "held_under_load_deg": held_loaded.tolist(),
+            "what": "servos sent to the goals of a long hold under the same load at the instant it is attached: "
+                    "the best any law can do with these servos"}
 
 
 def variable_names(n_segments: int) -> list[str]:

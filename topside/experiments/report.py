@@ -178,6 +178,14 @@ def _run_markdown(run: dict) -> list[str]:
             for ms, values in locked["deviation_at_ms"].items():
                 lines.append(f"| after {ms} ms (deg) | " + " | ".join(_f(v) for v in values) + " |")
             lines += ["| max over 1 s (deg) | " + " | ".join(_f(v) for v in locked["max_deviation_deg"]) + " |", ""]
+        oracle = d.get("feedforward_oracle")
+        if oracle:
+            lines += ["The best these servos can do (feed-forward oracle): at the instant the 300 g lands, every servo "
+                      f"is sent to the goals a {oracle['hold_s']:.0f} s hold under that load ended at; it moves at its "
+                      "profile limits. No feedback law answers sooner or knows the load better:", "",
+                      "| feed-forward oracle | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|",
+                      f"| max over {oracle['watch_s']:.0f} s (deg) | "
+                      + " | ".join(_f(v) for v in oracle["max_deviation_deg"]) + " |", ""]
         lines += ["Every phase of trial 1 (max deviation / recovery s / residual, worst variable):", "",
                   "| phase | max dev (deg) | worst var | recovery (s) | residual (deg) |", "|---|---|---|---|---|"]
         for p in d["per_trial"][0]["phases"]:

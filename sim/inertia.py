@@ -2,7 +2,7 @@
 
 The quasi-static model (``ArmMechanics`` with ``mechanics.inertia = false``) moves each segment at a
 speed proportional to its net moment. That has no inertia, so a step load moves the arm at once: with the
-motors locked, 300 g at the tip bent segment 1 by 5.9 deg in 10 ms (the tip moved 80 mm: 160 g), where
+motors locked, 300 g at the tip bent segment 1 by 3.6 deg in 10 ms (the tip moved 80 mm: 160 g), where
 the payload's own weight can give it at most ``g (1 - rho_w / rho_p)``. This module is the physical
 alternative, chosen by ``[mechanics] inertia = true`` (``deploy/plants/inertial.toml``):
 

@@ -175,7 +175,7 @@ _SCHEMA: list[tuple[str, str, str, float, float, bool, str, str]] = [
     ("mechanics", "inertia", "bool", 0.0, 1.0, False, "-",
      "true: second-order motion with the arm's and the entrained water's inertia and quadratic drag"
      " (sim.inertia; about 10x slower to simulate). false: the quasi-static model, whose arm has no inertia"
-     " and so moves at once under a step load (300 g locked: theta1 8.6 deg in 20 ms; 0.02 deg with inertia)"),
+     " and so moves at once under a step load (300 g locked: theta1 5.9 deg in 20 ms; 0.03 deg with inertia)"),
     ("mechanics", "segment_mass_kg", "flist", 0.0, 100.0, False, "kg",
      "dry mass per segment: paper, 16 beads of 10 g, plus the NiTi rod, TPU hinges and plugs, IMU in resin"),
     ("mechanics", "added_mass_kg_per_m", "float", 0.0, 1000.0, False, "kg/m",

@@ -9,7 +9,7 @@ import pytest
 
 from topside.config import ConfigError, LimitsConfig, TopsideConfig, config_from_dict
 from topside.controllers import ImprovedController, PaperController, degrees_to_q, wrap_angle
-from topside.kinematics import canonical
+from topside.kinematics import canonical, to_kappa
 from topside.safety import SafetyMachine
 from topside.tension import TensionSupervisor
 
@@ -174,3 +174,47 @@ def test_config_errors_name_the_key(tmp_path):
         config_from_dict({"control": {"rate_hz": "fast"}})
     cfg = config_from_dict({"arm_id": "a7", "control": {"controller": "paper"}})
     assert cfg.arm_id == "a7" and cfg.control.controller == "paper"
+
+
+def _kick(bypass_deg: float, jump_deg: float) -> float:
+    """Tendon length change (m) in the cycle after segment 1 jumps ``jump_deg`` from a held goal."""
+    ctrl, _ = _controller(ImprovedController, error_bypass_deg=bypass_deg)
+    q_d = canonical(degrees_to_q([-90, -90, -90], [40, 10, 35]))
+    tensions = np.full(12, 3.0)
+    l_cmd = np.zeros(12)
+    for _ in range(50):
+        l_cmd = ctrl.update(q_d.copy(), q_d, l_cmd, tensions, 0.02)
+    q = q_d.copy()
+    q[0, 1] += math.radians(jump_deg)
+    return float(np.abs(ctrl.update(q, q_d, l_cmd, tensions, 0.02) - l_cmd).max())
+
+
+def test_improved_error_jump_past_the_bypass_is_acted_on_at_once():
+    # 3 deg (a payload landing) passes the 0.3 s filter at 1.5 deg; the same jump filtered moves 1/16 of it.
+    assert _kick(1.5, 3.0) > 8.0 * _kick(0.0, 3.0)
+    # Below the bypass (IMU noise is 0.3 deg per sample), the filter still smooths it.
+    assert _kick(1.5, 1.0) == pytest.approx(_kick(0.0, 1.0), rel=1e-12)
+
+
+def test_improved_resume_after_hold_does_not_kick():
+    ctrl, _ = _controller(ImprovedController, error_bypass_deg=1.5)
+    q_d = canonical(degrees_to_q([-90, -90, -90], [40, 10, 35]))
+    tensions = np.full(12, 3.0)
+    l_cmd = np.zeros(12)
+    for _ in range(50):
+        l_cmd = ctrl.update(q_d.copy(), q_d, l_cmd, tensions, 0.02)
+    # While holding, the arm was pushed 4 deg off (segment 1); control resumes from there.
+    q = q_d.copy()
+    q[0, 1] -= math.radians(4.0)
+    ctrl.resume(q, l_cmd)
+    first = ctrl.update(q.copy(), q_d, l_cmd, tensions, 0.02)
+    # Nothing jumps: the held lengths, then back along the ramp (20 deg/s: 0.4 deg per cycle).
+    step = np.abs(ctrl.feed_forward(to_kappa(q)) - ctrl.feed_forward(to_kappa(q_d))).max()  # all 4 deg
+    assert np.abs(first - l_cmd).max() < 0.15 * step
+    # Without resume, the 4 deg pass the bypass and the P and D terms answer them at once.
+    ctrl2, _ = _controller(ImprovedController, error_bypass_deg=1.5)
+    l2 = np.zeros(12)
+    for _ in range(50):
+        l2 = ctrl2.update(q_d.copy(), q_d, l2, tensions, 0.02)
+    kicked = np.abs(ctrl2.update(q.copy(), q_d, l2, tensions, 0.02) - l2).max()
+    assert kicked > 0.5 * step

@@ -168,6 +168,36 @@ def test_a_broken_tendon_is_reported_and_holds(system):
     assert _events(system, {"tendon_broken"})
 
 
+@pytest.mark.parametrize("bypass_deg", [0.0, 1.5])
+def test_after_a_tendon_repair_control_resumes_without_slackening_the_others(bypass_deg):
+    # Tendon 4 (segment 2) cut for 2 s at the disturbance posture: the arm sags while the motors hold. On
+    # 'run', control takes up from the held lengths and the present configuration (Controller.resume).
+    # Before that, another tendon of the arm went slack for 0.64 s after the resume (1.6 s with the error
+    # filter's bypass at 1.5 deg, which passed the whole sag to the P term at once); now for 0.02-0.08 s.
+    system = _started(TopsideConfig().replace(control={"error_bypass_deg": bypass_deg}))
+    try:
+        system.goto_config(degrees_to_q((-90, -90, -90), (40, 10, 35)))
+        system.run_for(15.0)
+        system.sim_command("tendon_break", tendon=4)
+        system.run_for(2.0)
+        assert system.topside.safety.mode == "HOLD"
+        system.sim_command("tendon_repair", tendon=4)
+        system.run_for(0.2)
+        system.operator.send(keys.cmd_mode(system.arm_id), ModeCommand(mode="run", reason="tendon repaired"))
+        start = len(system.trace.t_s)
+        system.run_for(6.0)
+        assert system.topside.safety.mode == "ACTIVE"
+        slack = np.asarray(system.trace.tensions[start:]) < 0.05
+        slack[:, 4] = False  # the repaired tendon itself is taken up by the tension rule
+        longest = max(max((len(run) for run in "".join("x" if v else " " for v in column).split()), default=0)
+                      for column in slack.T)
+        assert longest * system.topside.control_period_s < 0.4
+        err = np.degrees(np.abs(np.asarray(system.trace.q_true[-1]) - np.asarray(system.trace.q_d[-1])))
+        assert err.max() < 1.5
+    finally:
+        system.close()
+
+
 @pytest.mark.parametrize("name", ["setpoint", "mode", "stiffness"])
 def test_malformed_bytes_on_every_command_key_are_reported_and_ignored(system, name):
     goal = system.topside.q_goal.copy()

@@ -49,9 +49,11 @@ class ControlConfig:
     0.76 to 1.15 deg (phi2 at theta_d = 10 deg)."""
     error_bypass_deg: float = 0.0
     """Improved: a segment's curvature error that jumps this far from its filtered value passes unfiltered
-    (a payload or a push is acted on at once; IMU noise stays filtered). 0 = always filtered, the default:
-    at 1.5 the 300 g max deviation fell from 9.6 to 7.5-7.8 deg, but after a tendon repair the jump it passes
-    left the antagonist slack for 1.2-1.3 s against 0.5 s (lockstep), and 3 times over 2 s in a 30 min soak."""
+    (a payload or a push is acted on at once; IMU noise, 0.3 deg per sample, stays filtered). 0 = always
+    filtered, the default. Full run, default plant, 3 trials: at 1.5 the 300 g max deviation fell from 9.8
+    to 7.8 deg, but the 300 g residual rose from 0.76 to 1.28 deg (phi2 at theta_d = 10 deg) and the task
+    RMSE from 1.1 / 1.0 / 0.9 to 1.3 / 1.1 / 0.9 mm; at 3.0, 8.2 deg, task unchanged, residual 1.36 deg.
+    (Its other cost, a slack tendon after a tendon repair, went with ``Controller.resume``.)"""
     integral_deadband_deg: float = 0.15
     """Improved: curvature error (per segment) below which the integral holds still."""
     integral_zone_deg: float = 2.0

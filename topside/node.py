@@ -735,6 +735,8 @@ class TopsideNode:
                         force=True)
             if transition.after == "ACTIVE":
                 self._last_control_s = None
+                if self.q_valid:
+                    self.controller.resume(self.q.copy(), self.l_cmd)
 
     def _event(self, level: str, code: str, text: str, *, now_s: float | None = None, force: bool = False,
                level_ok: bool = False, code_key: str | None = None) -> None:

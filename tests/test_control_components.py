@@ -176,17 +176,29 @@ def test_config_errors_name_the_key(tmp_path):
     assert cfg.arm_id == "a7" and cfg.control.controller == "paper"
 
 
-def _kick(bypass_deg: float, jump_deg: float) -> float:
-    """Tendon length change (m) in the cycle after segment 1 jumps ``jump_deg`` from a held goal."""
+_HELD_Q = canonical(degrees_to_q([-90, -90, -90], [40, 10, 35]))
+_TENSIONS = np.full(12, 3.0)
+
+
+def _held(bypass_deg: float) -> tuple[ImprovedController, np.ndarray]:
+    """An improved law that has held ``_HELD_Q`` for 1 s (the arm there), and its last command."""
     ctrl, _ = _controller(ImprovedController, error_bypass_deg=bypass_deg)
-    q_d = canonical(degrees_to_q([-90, -90, -90], [40, 10, 35]))
-    tensions = np.full(12, 3.0)
     l_cmd = np.zeros(12)
     for _ in range(50):
-        l_cmd = ctrl.update(q_d.copy(), q_d, l_cmd, tensions, 0.02)
-    q = q_d.copy()
-    q[0, 1] += math.radians(jump_deg)
-    return float(np.abs(ctrl.update(q, q_d, l_cmd, tensions, 0.02) - l_cmd).max())
+        l_cmd = ctrl.update(_HELD_Q.copy(), _HELD_Q, l_cmd, _TENSIONS, 0.02)
+    return ctrl, l_cmd
+
+
+def _moved(dtheta1_deg: float) -> np.ndarray:
+    q = _HELD_Q.copy()
+    q[0, 1] += math.radians(dtheta1_deg)
+    return q
+
+
+def _kick(bypass_deg: float, jump_deg: float) -> float:
+    """Tendon length change (m) in the cycle after segment 1 jumps ``jump_deg`` from a held goal."""
+    ctrl, l_cmd = _held(bypass_deg)
+    return float(np.abs(ctrl.update(_moved(jump_deg), _HELD_Q, l_cmd, _TENSIONS, 0.02) - l_cmd).max())
 
 
 def test_improved_error_jump_past_the_bypass_is_acted_on_at_once():
@@ -197,24 +209,14 @@ def test_improved_error_jump_past_the_bypass_is_acted_on_at_once():
 
 
 def test_improved_resume_after_hold_does_not_kick():
-    ctrl, _ = _controller(ImprovedController, error_bypass_deg=1.5)
-    q_d = canonical(degrees_to_q([-90, -90, -90], [40, 10, 35]))
-    tensions = np.full(12, 3.0)
-    l_cmd = np.zeros(12)
-    for _ in range(50):
-        l_cmd = ctrl.update(q_d.copy(), q_d, l_cmd, tensions, 0.02)
+    ctrl, l_cmd = _held(1.5)
     # While holding, the arm was pushed 4 deg off (segment 1); control resumes from there.
-    q = q_d.copy()
-    q[0, 1] -= math.radians(4.0)
+    q = _moved(-4.0)
     ctrl.resume(q, l_cmd)
-    first = ctrl.update(q.copy(), q_d, l_cmd, tensions, 0.02)
+    first = ctrl.update(q.copy(), _HELD_Q, l_cmd, _TENSIONS, 0.02)
     # Nothing jumps: the held lengths, then back along the ramp (20 deg/s: 0.4 deg per cycle).
-    step = np.abs(ctrl.feed_forward(to_kappa(q)) - ctrl.feed_forward(to_kappa(q_d))).max()  # all 4 deg
+    step = np.abs(ctrl.feed_forward(to_kappa(q)) - ctrl.feed_forward(to_kappa(_HELD_Q))).max()  # all 4 deg
     assert np.abs(first - l_cmd).max() < 0.15 * step
     # Without resume, the 4 deg pass the bypass and the P and D terms answer them at once.
-    ctrl2, _ = _controller(ImprovedController, error_bypass_deg=1.5)
-    l2 = np.zeros(12)
-    for _ in range(50):
-        l2 = ctrl2.update(q_d.copy(), q_d, l2, tensions, 0.02)
-    kicked = np.abs(ctrl2.update(q.copy(), q_d, l2, tensions, 0.02) - l2).max()
+    kicked = _kick(1.5, -4.0)
     assert kicked > 0.5 * step

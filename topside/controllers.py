@@ -52,8 +52,11 @@ class Controller:
         incremental from ``l_cmd`` already."""
 
     def resume(self, q: np.ndarray, l_cmd: np.ndarray) -> None:
-        """Control takes over again after a HOLD: the motors held ``l_cmd`` while the arm may have moved to
-        ``q``. Nothing jumps: the next command starts from ``l_cmd`` (the paper's law always does)."""
+        """Control takes over (again: after a HOLD, or a restart): the motors held ``l_cmd`` while the arm may
+        have moved to ``q``. A warm start there, so nothing jumps. Measured after a 2 s tendon cut at the
+        disturbance posture (lockstep, each of the 12 tendons): the longest time another tendon was slack fell
+        from 0.64 s to 0.40 s (from 1.6 s to 0.38 s with the error bypass on) against carrying on."""
+        self.warm_start(q, l_cmd)
 
     def set_stiffness(self, extra_pretension_N: np.ndarray) -> None:
         """Raise the pretension of each segment's tendons together (co-contraction), newtons."""
@@ -121,18 +124,12 @@ class ImprovedController(Controller):
         self._common_m[:] = 0.0
         self._balance_m[:] = 0.0
 
-    def resume(self, q, l_cmd):
-        # As a restart with a saved zero: the filters start afresh (what changed while holding is not a jump
-        # for the P term, nor for the bypass), the integral takes what the feed-forward does not explain of
-        # the held lengths, and the goal is approached again along the ramp from where the arm is. Measured
-        # after a 2 s tendon cut at the disturbance posture (lockstep, each of the 12 tendons): the longest
-        # time another tendon was slack fell from 0.64 s to 0.40 s (from 1.6 s to 0.38 s with the bypass on).
-        self.reset(np.zeros(0))
-        self.warm_start(q, l_cmd)
-
     def warm_start(self, q, l_cmd):
         # What the feed-forward does not explain: its bending part becomes the integral (least squares),
-        # the rest the pretension (common) and balance modes, so that command(goal = q) == l_cmd.
+        # the rest the pretension (common) and balance modes, so that command(goal = q) == l_cmd. The error
+        # filters start afresh (what changed while the motors held is not a jump for the P term nor the
+        # bypass), and the goal ramp starts from where the arm is.
+        self._error_f = self._error_prev = self._rate_f = None
         k = to_kappa(q)
         residual = np.asarray(l_cmd, dtype=float) - self.feed_forward(k)
         integral = np.linalg.lstsq(self._a, residual, rcond=None)[0]

@@ -560,9 +560,7 @@ class TopsideNode:
         self.l_cmd = l_now
         self.q, self.q_valid = q, True
         self.q_goal = q.copy()
-        self.controller.reset(self.tensions)
-        self.controller.warm_start(q, l_now)
-        self.supervisor.reset(self.l_cmd)
+        self.supervisor.reset(self.l_cmd)  # the controller warm-starts from l_cmd on ACTIVE (resume)
         self.safety.zeroed = True
         self._event("info", "calibration_loaded", f"zero of {self.config.safety.calibration_file} taken back; "
                     "holding where the arm stands", now_s=now_s)

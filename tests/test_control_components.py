@@ -91,6 +91,37 @@ def test_stiffness_raises_the_pretension_target():
     assert np.all(stiff[4:8] < 0) and np.allclose(stiff[:4], 0) and np.allclose(stiff[8:], 0)
 
 
+def test_least_tension_balance_sheds_the_pair_that_does_not_pull():
+    # Segment 1 bent along tendon 1 (sigma = 45 deg): tendon 1 pulls, tendon 3 opposite it sits at the
+    # pretension, and the other pair (2, 4) is co-contracted at 10 N. Their sums are equal (21.5 and 20 N), so
+    # 'pair_sums' hardly moves; 'least_tension' pays the idle pair out, and neither bends the arm.
+    tensions = np.array([20.0, 10.0, 1.5, 10.0] + [1.5] * 8)
+    q = np.zeros((3, 2))
+    out = {}
+    for mode in ("pair_sums", "least_tension"):
+        ctrl, cfg = _controller(ImprovedController, kp=0.0, ki_per_s=0.0, tension_balance=mode)
+        out[mode] = ctrl.update(q, q, np.zeros(12), tensions, 0.02)
+    gain_dt = cfg.control.pretension_gain_m_per_N_s * 0.02
+    shed = out["least_tension"] - out["pair_sums"]
+    # least-loaded of pair (1, 3) 1.5 N, of pair (2, 4) 10 N: a gap of 8.5 N, half of it per tendon
+    np.testing.assert_allclose(shed[:4], gain_dt * 8.5 * np.array([-0.5, 0.5, -0.5, 0.5])
+                               - gain_dt * 0.75 * np.array([0.5, -0.5, 0.5, -0.5]), atol=1e-12)
+    np.testing.assert_allclose(shed[4:], 0.0, atol=1e-15)
+    a = cfg.geometry.tendon_jacobian_kappa()
+    assert np.linalg.norm(np.linalg.pinv(a) @ shed) < 1e-12  # a null-space mode: no bend
+
+
+def test_least_tension_balance_needs_two_antagonist_pairs():
+    with pytest.raises(ConfigError, match=r"control\.tension_balance: must be one of"):
+        config_from_dict({"control": {"tension_balance": "equal"}})
+    three = {"geometry": {"segment_lengths_m": [1 / 3] * 3, "tendon_radius_m": 0.025, "tendons_per_segment": 3},
+             "servo": {"ids": list(range(1, 10)), "directions": [1] * 9},
+             "load_cells": {"channels": [f"AIN{i}" for i in range(9)]}}
+    config_from_dict(three)  # the default balance works with any tendon count
+    with pytest.raises(ConfigError, match=r"control\.tension_balance: 'least_tension' needs four tendons"):
+        config_from_dict({**three, "control": {"tension_balance": "least_tension"}})
+
+
 def _supervisor(**limits):
     lim = LimitsConfig(**limits)
     return TensionSupervisor(lim, 4, alpha_m_per_N=0.001), lim

@@ -198,6 +198,27 @@ def test_after_a_tendon_repair_control_resumes_without_slackening_the_others(byp
         system.close()
 
 
+def test_least_tension_balance_carries_the_bend_with_less_tendon_load():
+    """Bent along one antagonist pair (phi = -45 deg is tendon 4's direction), the default balance loads the
+    other pair as much as the pulling one; 'least_tension' leaves it at the pretension. The same posture is
+    held either way (measured: segment 1's tensions sum to 42 N and 26 N)."""
+    q_d = degrees_to_q((-45, -45, -45), (40, 10, 35))
+    sums, errors = {}, {}
+    for mode in ("pair_sums", "least_tension"):
+        system = _started(TopsideConfig().replace(control={"tension_balance": mode}).validate())
+        try:
+            system.goto_config(q_d)
+            system.run_for(15.0)
+            tensions = np.asarray(system.topside.tensions).reshape(3, 4)
+            sums[mode] = tensions.sum(axis=1)
+            errors[mode] = _kappa_error_deg(np.asarray(system.twin.q), canonical(q_d))
+            assert tensions.min() > 1.0  # no tendon slack
+        finally:
+            system.close()
+    assert sums["least_tension"][0] < 0.75 * sums["pair_sums"][0]
+    assert errors["least_tension"].max() < 0.5 and errors["pair_sums"].max() < 0.5
+
+
 @pytest.mark.parametrize("name", ["setpoint", "mode", "stiffness"])
 def test_malformed_bytes_on_every_command_key_are_reported_and_ignored(system, name):
     goal = system.topside.q_goal.copy()

@@ -24,6 +24,9 @@ class ConfigError(ValueError):
     """A configuration key is unknown, of the wrong type or out of range (the message names it)."""
 
 
+TENSION_BALANCES = ("pair_sums", "least_tension")
+
+
 @dataclass(frozen=True)
 class ControlConfig:
     controller: str = "improved"
@@ -54,6 +57,16 @@ class ControlConfig:
     to 7.8 deg, but the 300 g residual rose from 0.76 to 1.28 deg (phi2 at theta_d = 10 deg) and the task
     RMSE from 1.1 / 1.0 / 0.9 to 1.3 / 1.1 / 0.9 mm; at 3.0, 8.2 deg, task unchanged, residual 1.36 deg.
     (Its other cost, a slack tendon after a tendon repair, went with ``Controller.resume``.)"""
+    tension_balance: str = "pair_sums"
+    """Improved, four tendons per segment: what the null-space mode between the two antagonist pairs holds
+    equal. ``pair_sums`` (default): the tension sums of the two pairs. ``least_tension``: the least-loaded
+    tendon of each pair, so every tendon that does not pull sits at the pretension and the arm carries the
+    least tendon load for its bend. Measured (lockstep, plant seed 1, posture (-45, -45, -45) / (40, 10, 35),
+    bent along one pair): segment 1's four tensions sum to 26 N instead of 42 N, and to 47 N instead of 127 N (its
+    highest 39 N instead of 62 N) with 300 g at the tip. Bead friction grows with that load, but on the
+    default twin the accuracy did not improve over 3 trials: Table I worst 0.77 deg (phi3 at theta_d = 5
+    deg) against 0.62 and mean 0.15 against 0.14 deg, task 1.14 / 1.01 / 0.71 against 1.10 / 0.98 /
+    0.86 mm, 300 g residual 1.51 against 0.76 deg (phi2, theta_d = 10 deg; a stick-slip draw)."""
     integral_deadband_deg: float = 0.15
     """Improved: curvature error (per segment) below which the integral holds still."""
     integral_zone_deg: float = 2.0
@@ -208,6 +221,10 @@ class TopsideConfig:
         _check(len(self.base.fixed_rpy_deg) == 3, "base.fixed_rpy_deg", "needs roll, pitch, yaw")
         _check(self.control.controller in ("paper", "improved"), "control.controller",
                f"must be 'paper' or 'improved', got {self.control.controller!r}")
+        _check(self.control.tension_balance in TENSION_BALANCES, "control.tension_balance",
+               f"must be one of {', '.join(map(repr, TENSION_BALANCES))}, got {self.control.tension_balance!r}")
+        _check(self.control.tension_balance == "pair_sums" or self.geometry.tendons_per_segment == 4,
+               "control.tension_balance", "'least_tension' needs four tendons per segment (two antagonist pairs)")
         _check(0 < self.control.rate_hz <= 1000, "control.rate_hz", "must be in (0, 1000]")
         _check(len(self.model.bending_stiffness_Nm_per_rad) == n, "model.bending_stiffness_Nm_per_rad",
                f"needs {n} values")

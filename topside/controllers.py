@@ -108,12 +108,20 @@ class ImprovedController(Controller):
         # space of its tendon directions) change tensions but not the bend. The common mode sets the
         # pretension; the other null-space modes (with four tendons, one pair against the other) are driven
         # so that no pair carries more than the other: this sheds tension that unmodelled coupling or
-        # stretch builds up, without moving the arm.
+        # stretch builds up, without moving the arm (control.tension_balance: 'pair_sums' by default).
         sig = np.asarray(geometry.tendon_angles_rad)
         u = np.stack([np.cos(sig), np.sin(sig)], axis=1)
         n_t = len(sig)
         self._balance = np.eye(n_t) - u @ np.linalg.pinv(u) - np.full((n_t, n_t), 1.0 / n_t)
         self._balance_m = np.zeros((n, n_t))
+        # control.tension_balance = 'least_tension': the same mode, driven to hold the least-loaded tendon of
+        # each antagonist pair (j, j + 2) at the same tension instead of the pairs' sums.
+        self._least = control.tension_balance == "least_tension"
+        if self._least:
+            if n_t != 4 or not np.allclose(np.cos(sig[2:] - sig[:2]), -1.0):
+                raise ValueError("tension_balance 'least_tension' needs four tendons per segment in two "
+                                 f"antagonist pairs (j, j + 2), got angles {np.degrees(sig).round(1).tolist()} deg")
+            self._pair_mode = np.array([0.5, -0.5, 0.5, -0.5])
 
     def reset(self, tensions_at_zero_N):
         self._integral_k[:] = 0.0
@@ -217,7 +225,11 @@ class ImprovedController(Controller):
         near_max = t.max(axis=1) > self.limits.tau_warn_N
         shift = np.where(near_max, -abs(c.pretension_gain_m_per_N_s * dt_s * 2.0), shift)
         self._common_m = np.clip(self._common_m + shift, -self.limits.travel_max_m, self.limits.travel_max_m)
-        self._balance_m += c.pretension_gain_m_per_N_s * dt_s * (t @ self._balance.T)
+        if self._least:
+            least_gap = np.minimum(t[:, 0], t[:, 2]) - np.minimum(t[:, 1], t[:, 3])
+            self._balance_m += c.pretension_gain_m_per_N_s * dt_s * least_gap[:, None] * self._pair_mode
+        else:
+            self._balance_m += c.pretension_gain_m_per_N_s * dt_s * (t @ self._balance.T)
         np.clip(self._balance_m, -self.limits.travel_max_m, self.limits.travel_max_m, out=self._balance_m)
         return command - np.repeat(self._common_m, n_t) + self._balance_m.reshape(-1)
 

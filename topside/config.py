@@ -63,10 +63,13 @@ class ControlConfig:
     tendon of each pair, so every tendon that does not pull sits at the pretension and the arm carries the
     least tendon load for its bend. Measured (lockstep, plant seed 1, posture (-45, -45, -45) / (40, 10, 35),
     bent along one pair): segment 1's four tensions sum to 26 N instead of 42 N, and to 47 N instead of 127 N (its
-    highest 39 N instead of 62 N) with 300 g at the tip. Bead friction grows with that load, but on the
-    default twin the accuracy did not improve over 3 trials: Table I worst 0.77 deg (phi3 at theta_d = 5
-    deg) against 0.62 and mean 0.15 against 0.14 deg, task 1.14 / 1.01 / 0.71 against 1.10 / 0.98 /
-    0.86 mm, 300 g residual 1.51 against 0.76 deg (phi2, theta_d = 10 deg; a stick-slip draw)."""
+    highest 39 N instead of 62 N) with 300 g at the tip. Bead friction grows with that load. On the default
+    twin the accuracy did not improve (3 trials): Table I worst 0.77 deg (phi3 at theta_d = 5 deg) against
+    0.62, mean 0.15 against 0.14 deg; task 1.14 / 1.01 / 0.71 against 1.10 / 0.98 / 0.86 mm; 300 g residual
+    1.51 against 0.76 deg (phi2 at theta_d = 10 deg, a stick-slip draw). On the high-friction
+    ``deploy/plants/hard.toml`` it did (1 trial): task 1.56 / 2.66 / 1.70 against 4.36 / 4.51 / 3.27 mm,
+    Table I worst 1.59 against 2.55 deg, 300 g residual 1.41 (phi1) against 4.34 deg (phi2), max deviation
+    11.6 deg either way. Not the default yet: it has not been through the soak."""
     integral_deadband_deg: float = 0.15
     """Improved: curvature error (per segment) below which the integral holds still."""
     integral_zone_deg: float = 2.0

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from topside.soak import FAULTS, INVARIANTS, Soak
+from topside.soak import FAULTS, INVARIANTS, Soak, thresholds
 
 pytestmark = [pytest.mark.slow, pytest.mark.system]
 
@@ -33,3 +33,16 @@ def test_short_soak_holds_every_invariant(tmp_path):
         assert ms is not None and ms <= FAULTS[kind].limit_ms, (kind, ms)
     assert summary["recording"]["messages"] > 1000
     assert summary["worst_lease_expiry_ms"] is not None and summary["worst_lease_expiry_ms"] < 2000
+
+
+def test_a_soak_runs_the_topside_with_the_configuration_it_is_given(tmp_path):
+    toml = tmp_path / "topside.toml"
+    toml.write_text('[control]\ntension_balance = "least_tension"\n[limits]\ntau_warn_N = 100.0\ntau_max_N = 120.0\n')
+    soak = Soak(minutes=1.0, seed=1, out=tmp_path / "out", config_file=toml)
+    assert soak.config.control.tension_balance == "least_tension"
+    args = soak.topside_args(tmp_path / "calibration.json")
+    assert args[args.index("--config") + 1] == str(toml.resolve())
+    assert thresholds(soak.config)["tau_max_N"] == 120.0  # the checker holds the topside to its own limits
+    default = Soak(minutes=1.0, seed=1, out=tmp_path / "out2")
+    assert "--config" not in default.topside_args(tmp_path / "calibration.json")
+    assert thresholds(default.config)["tau_max_N"] == default.config.limits.tau_max_N

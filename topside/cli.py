@@ -382,6 +382,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--minutes", type=float, default=30.0)
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--out", default="soak-out")
+    p.add_argument("--config", metavar="FILE", help="topside TOML the soaked topside runs with (default: the defaults)")
     p.set_defaults(func=cmd_soak)
 
     try:

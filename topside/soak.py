@@ -74,7 +74,7 @@ from protocol import (
     keys,
 )
 from protocol.transport import Publisher, is_stream_key
-from topside.config import TopsideConfig
+from topside.config import TopsideConfig, load_config
 from topside.launch import SplitSystem
 from topside.recorder import Recorder
 
@@ -287,7 +287,8 @@ class Soak:
     """One soak run; see the module docstring."""
 
     def __init__(self, *, minutes: float, seed: int, out: str | Path, arm_id: str = "soak",
-                 max_faults: int | None = None, kinds: list[str] | None = None) -> None:
+                 max_faults: int | None = None, kinds: list[str] | None = None,
+                 config_file: str | Path | None = None) -> None:
         self.minutes = minutes
         self.seed = seed
         self.out = Path(out)
@@ -296,7 +297,9 @@ class Soak:
         self.kinds = kinds
         """If given, these fault kinds in turn instead of random draws."""
         self.rng = random.Random(seed)
-        self.config = TopsideConfig()
+        self.config_file = None if config_file is None else Path(config_file).resolve()
+        """The topside TOML the topside runs with (its limits are the checker's); None: the defaults."""
+        self.config = load_config(self.config_file)
         self.geometry = self.config.geometry
         self.faults: list[dict] = []
         self.expected_down: set[str] = set()
@@ -309,6 +312,11 @@ class Soak:
         self._last_setpoint: bytes | None = None
         self._stop = threading.Event()
 
+    def topside_args(self, calibration: Path) -> tuple[str, ...]:
+        """What the soaked ``topside run`` is given beyond SplitSystem's own arguments."""
+        config = ("--config", str(self.config_file)) if self.config_file is not None else ()
+        return ("--calibration", str(calibration), *config)
+
     # -- run ---------------------------------------------------------------------------------------------
     def run(self) -> dict:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -318,7 +326,7 @@ class Soak:
         calibration = (self.out / "processes" / "calibration.json").resolve()
         calibration.unlink(missing_ok=True)
         with SplitSystem(arm_id=self.arm_id, workdir=self.out / "processes",
-                         topside_args=("--calibration", str(calibration))) as system:
+                         topside_args=self.topside_args(calibration)) as system:
             self.system = system
             system.start()
             rec_transport, transport = system.client(), system.client()
@@ -739,19 +747,21 @@ class Soak:
                           "duplicates": report.duplicates, "publisher_restarts": len(report.restarts),
                           "gaps_by_fault": self.gaps_explained, "congestion_drops": self.congestion_drops},
             "exit_codes": codes,
-            "thresholds": thresholds(),
+            "thresholds": thresholds(self.config),
+            "topside_config": None if self.config_file is None else str(self.config_file),
             "faults": self.faults,
         }
 
 
-def thresholds() -> dict[str, float]:
+def thresholds(config: TopsideConfig | None = None) -> dict[str, float]:
+    config = config or TopsideConfig()
     return {"HOLD_SETTLE_S": HOLD_SETTLE_S, "HOLD_TICKS_TOL": HOLD_TICKS_TOL, "SLACK_N": SLACK_N,
             "SLACK_MAX_S": SLACK_MAX_S, "SLACK_GRACE_S": SLACK_GRACE_S, "GOAL_THETA_MAX_DEG": GOAL_THETA_MAX_DEG,
             "GOAL_TIP_TOL_M": GOAL_TIP_TOL_M, "GOAL_SETTLE_S": GOAL_SETTLE_S, "REACH_S": REACH_S,
             "RECOVER_S": RECOVER_S, "GAP_MARGIN_S": GAP_MARGIN_S, "FLOOD_HZ": FLOOD_HZ,
             "STREAM_DROP_MAX": STREAM_DROP_MAX,
-            "tau_max_N": TopsideConfig().limits.tau_max_N,
-            "imu_stale_s": TopsideConfig().safety.imu_stale_s}
+            "tau_max_N": config.limits.tau_max_N,
+            "imu_stale_s": config.safety.imu_stale_s}
 
 
 def markdown(summary: dict) -> str:
@@ -786,14 +796,15 @@ def markdown(summary: dict) -> str:
 
 
 def run_soak_command(args) -> int:
-    """``topside soak --minutes M --seed N --out DIR``: 0 when every invariant held, 1 otherwise."""
+    """``topside soak --minutes M --seed N --out DIR [--config FILE]``: 0 when every invariant held, 1 otherwise."""
     max_faults = os.environ.get("SOAK_MAX_FAULTS")
     kinds = [k for k in os.environ.get("SOAK_KINDS", "").split(",") if k]
     unknown = sorted(set(kinds) - set(FAULTS))
     if unknown:
         raise SystemExit(f"SOAK_KINDS: unknown fault kinds {unknown} (known: {', '.join(FAULTS)})")
     soak = Soak(minutes=args.minutes, seed=args.seed, out=args.out, arm_id=os.environ.get("SOAK_ARM_ID", "soak"),
-                max_faults=int(max_faults) if max_faults else None, kinds=kinds or None)
+                max_faults=int(max_faults) if max_faults else None, kinds=kinds or None,
+                config_file=getattr(args, "config", None))
     summary = soak.run()
     print(markdown(summary))
     return 0 if all(v["held"] for v in summary["invariants"].values()) else 1

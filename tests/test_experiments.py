@@ -87,6 +87,39 @@ def _synthetic(err_deg_of_t) -> Recording:
                      windows=[("settle", 0.0, 10.0), ("payload 300 g", 10.0, 20.0)])
 
 
+def test_an_experiment_runs_the_topside_configuration_it_is_given(tmp_path):
+    # The same posture with the law's feedback switched off by the file (feed-forward only): the arm stops
+    # where the nominal model puts it, far from the goal; the report names the file.
+    toml = tmp_path / "topside.toml"
+    toml.write_text("[control]\nkp = 0.0\nki_per_s = 0.0\nkd_s = 0.0\n")
+    rmse = {}
+    for name, config_file in (("default", None), ("feed-forward only", toml)):
+        out = tmp_path / name
+        run("posture", "improved", plant=Plant(), plant_name="default", trials=1, dwell_s=7.0, seed=3, out=out,
+            jobs=1, postures=(2,), progress=False, config_file=config_file)
+        data = json.loads((out / "report.json").read_text())
+        assert data.get("topside_config") == (None if config_file is None else str(toml.resolve()))
+        rmse[name] = max(data["postures"][0]["rmse_kappa_deg"])
+    assert rmse["feed-forward only"] > 3 * rmse["default"]
+    assert f"topside configuration: `{toml.resolve()}`" in (tmp_path / "feed-forward only" / "report.md").read_text()
+
+
+def test_a_bad_topside_configuration_is_refused_naming_the_key(tmp_path, capsys):
+    from topside.experiments.cli import add_experiment_arguments, run_experiment_command
+
+    toml = tmp_path / "bad.toml"
+    toml.write_text('[control]\ntension_balance = "equal"\n')
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    parser.add_argument("-v", "--verbose", action="count", default=0)
+    add_experiment_arguments(parser)
+    args = parser.parse_args(["posture", "--config", str(toml), "--out", str(tmp_path / "out")])
+    assert run_experiment_command(args) == 2
+    assert "control.tension_balance" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
 def test_disturbance_metrics_on_a_closed_form_trace():
     # theta1 jumps to 3 deg at t = 10 s and decays as 3 exp(-(t - 10)): back within 1 deg after ln 3 s.
     rec = _synthetic(lambda t: np.where(t >= 10.0, 3.0 * np.exp(-(t - 10.0)), 0.0))

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 from sim.plant import Plant, PlantError
+from topside.config import ConfigError, load_config
 from topside.experiments import plots, report
 from topside.experiments.progress import ProgressBar
 from topside.experiments.runner import EXPERIMENTS, JobSpec, default_jobs, recording_of, run_jobs
@@ -31,6 +32,8 @@ def add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, help="base seed; trial k uses seed + k (default: the plant's seed)")
     parser.add_argument("--out", default="experiment-out", help="output folder (default experiment-out)")
     parser.add_argument("--zenoh", action="store_true", help="real processes over Zenoh, real time")
+    parser.add_argument("--config", metavar="FILE",
+                        help="topside TOML the arm runs with (gains, control options; default: the defaults)")
     parser.add_argument("--jobs", type=int, default=default_jobs(),
                         help=f"parallel lockstep processes (default: cores, {default_jobs()} here)")
     parser.add_argument("--postures", metavar="LIST", help="Table I postures to run, e.g. 1,3 (default all)")
@@ -44,6 +47,12 @@ def run_experiment_command(args: argparse.Namespace) -> int:
     except PlantError as exc:
         print(f"topside experiment: {exc}", file=sys.stderr)
         return 2
+    if args.config:
+        try:
+            load_config(args.config)
+        except ConfigError as exc:
+            print(f"topside experiment: {exc}", file=sys.stderr)
+            return 2
     if args.trials < 1 or args.dwell <= 5.0:
         print("topside experiment: --trials must be >= 1 and --dwell > 5 s (the steady state is the last 5 s)",
               file=sys.stderr)
@@ -65,7 +74,7 @@ def run_experiment_command(args: argparse.Namespace) -> int:
         result = run(args.which, args.controller, plant=plant, plant_name=args.plant or "default (sim.plant.Plant())",
                      trials=args.trials, dwell_s=args.dwell, seed=args.seed, out=Path(args.out),
                      zenoh=args.zenoh, jobs=args.jobs, postures=postures, targets=args.targets,
-                     progress=not args.no_progress)
+                     progress=not args.no_progress, config_file=args.config)
     except ExperimentError as exc:
         print(f"topside experiment: {exc}", file=sys.stderr)
         return 1
@@ -97,14 +106,15 @@ def python_yardstick_s() -> float:
 
 def run(which: str, controller: str, *, plant: Plant, plant_name: str, trials: int, dwell_s: float,
         seed: int | None, out: Path, zenoh: bool = False, jobs: int = 1, postures=None, targets=None,
-        progress: bool = True, status=None) -> dict:
+        progress: bool = True, status=None, config_file: str | Path | None = None) -> dict:
     """Run, measure, write report.json, report.md and the figures into ``out``; return the paths and report."""
     experiments = EXPERIMENTS if which == "all" else (which,)
     controllers = ("paper", "improved") if controller == "both" else (controller,)
     seed = plant.seed if seed is None else seed
     out.mkdir(parents=True, exist_ok=True)
+    config_file = None if config_file is None else str(Path(config_file).resolve())
     specs = [JobSpec(e, c, k, plant, seed, dwell_s, zenoh, postures, targets,
-                     str(out / "logs" / f"{c}-{e}-{k + 1}") if zenoh else None)
+                     str(out / "logs" / f"{c}-{e}-{k + 1}") if zenoh else None, config_file)
              for c in controllers for k in range(trials) for e in experiments]
     bar = ProgressBar(1.0, enabled=progress)
     status_state = {"line": ""}
@@ -125,8 +135,8 @@ def run(which: str, controller: str, *, plant: Plant, plant_name: str, trials: i
         from topside.experiments.disturbance import feedforward_oracle, locked_motor_baseline
 
         seeded = dataclasses.replace(plant, seed=seed)
-        extras = {"locked_motors": functools.partial(locked_motor_baseline, seeded),
-                  "feedforward_oracle": functools.partial(feedforward_oracle, seeded)}
+        extras = {"locked_motors": functools.partial(locked_motor_baseline, seeded, config_file=config_file),
+                  "feedforward_oracle": functools.partial(feedforward_oracle, seeded, config_file=config_file)}
     yardstick_s = python_yardstick_s()
     start = time.monotonic()
     try:
@@ -134,7 +144,8 @@ def run(which: str, controller: str, *, plant: Plant, plant_name: str, trials: i
     finally:
         bar.close()
     wall_s = time.monotonic() - start
-    header = {"experiment": which, "plant": plant_name, "seed": seed, "trials": trials, "dwell_s": dwell_s,
+    header = {"experiment": which, "plant": plant_name, **({"topside_config": config_file} if config_file else {}),
+              "seed": seed, "trials": trials, "dwell_s": dwell_s,
               "runner": "zenoh (real processes, real time)" if zenoh else "lockstep (virtual time)",
               "errors_measured_on": "twin truth q_true against q_d (the estimate's errors under 'estimate')",
               "wall_time_s": round(wall_s, 1), "machine_yardstick_s": round(yardstick_s, 4)}

@@ -60,12 +60,12 @@ def _deviation_deg(system, q_d: np.ndarray) -> np.ndarray:
     return np.degrees(np.abs(m.config_error(np.asarray(system.twin.q)[None], q_d[None])[0])).reshape(-1)
 
 
-def _held_system(plant, controller: str):
+def _held_system(plant, controller: str, config_file: str | None = None):
     """A lockstep system holding q_d under control after ``LOCKED_SETTLE_S``, and ``q_d``."""
-    from topside.config import TopsideConfig
+    from topside.config import load_config
     from topside.harness import LockstepSystem
 
-    config = TopsideConfig().replace(control={"controller": controller})
+    config = load_config(config_file).replace(control={"controller": controller})
     q_d = disturbance_q()
     system = LockstepSystem(config, plant)
     try:
@@ -91,12 +91,13 @@ def _watch(system, q_d: np.ndarray, seconds: float) -> tuple[np.ndarray, np.ndar
     return np.array(t), np.array(dev)
 
 
-def locked_motor_baseline(plant, controller: str = "improved", mass_kg: float = LOCKED_MASS_KG) -> dict:
+def locked_motor_baseline(plant, controller: str = "improved", mass_kg: float = LOCKED_MASS_KG,
+                          config_file: str | None = None) -> dict:
     """The arm's own answer to the payload, what any controller starts from: hold q_d under
     control, then stop the topside (every servo holds its last goal) and attach ``mass_kg`` at the tip.
     Reports the deviation per variable after one control period (what the arm does before a controller
     can have acted on the first sample of the load) and over ``LOCKED_WATCH_S``, in lockstep."""
-    system, q_d = _held_system(plant, controller)
+    system, q_d = _held_system(plant, controller, config_file)
     with system:
         period_s = 1.0 / system.config.control.rate_hz
         before = _deviation_deg(system, q_d)
@@ -116,13 +117,14 @@ def locked_motor_baseline(plant, controller: str = "improved", mass_kg: float = 
                     "controller can undo within its first control period"}
 
 
-def feedforward_oracle(plant, controller: str = "improved", mass_kg: float = LOCKED_MASS_KG) -> dict:
+def feedforward_oracle(plant, controller: str = "improved", mass_kg: float = LOCKED_MASS_KG,
+                       config_file: str | None = None) -> dict:
     """The best these servos can do against the payload: hold q_d with ``mass_kg`` attached for
     ``ORACLE_HOLD_S`` and keep the servo goals it ends at; release it and hold again; then stop the topside and,
     at the instant the mass is attached once more, send every servo straight to the kept goals (it moves at its
     profile limits). No feedback law can answer sooner than that, nor know the load better; its max deviation
     over ``ORACLE_WATCH_S`` is what a law could reach at best with these servos, in lockstep."""
-    system, q_d = _held_system(plant, controller)
+    system, q_d = _held_system(plant, controller, config_file)
     with system:
         ids = list(system.config.servo.ids)
         system.sim_command("payload", mass_kg=mass_kg)

@@ -16,6 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from sim.plant import Plant
+from topside.config import load_config
 from topside.experiments import disturbance, posture, task
 from topside.experiments.schedule import Recording, Window, play
 from topside.kinematics import ArmGeometry
@@ -40,6 +41,8 @@ class JobSpec:
     targets: int | None = None
     """How many task targets (default all)."""
     log_dir: str | None = None
+    config_file: str | None = None
+    """A topside TOML to run with (its ``[control]`` gains and options, limits ...); None: the defaults."""
 
     @property
     def trial_seed(self) -> int:
@@ -75,7 +78,8 @@ def duration_s(spec: JobSpec) -> float:
 def run_job(spec: JobSpec, progress=None, status=None, keep_recording: bool | None = None) -> JobResult:
     """One experiment, one controller, one trial. ``progress(done_s, total_s, label)``; ``status(state,
     label)`` for Zenoh runs (a live status line)."""
-    geometry = ArmGeometry.paper()
+    config = load_config(spec.config_file)
+    geometry = config.geometry
     windows = plan(spec, geometry)
     plant = dataclasses.replace(spec.plant, seed=spec.trial_seed)
     label = {"text": ""}
@@ -92,11 +96,12 @@ def run_job(spec: JobSpec, progress=None, status=None, keep_recording: bool | No
             if status is not None:
                 status(state, label["text"])
 
-        driver = ZenohDriver(spec.controller, plant, log_dir=spec.log_dir, status=on_status)
+        driver = ZenohDriver(spec.controller, plant, log_dir=spec.log_dir, status=on_status,
+                             config_file=spec.config_file)
     else:
         from topside.experiments.runner_lockstep import LockstepDriver
 
-        driver = LockstepDriver(spec.controller, plant)
+        driver = LockstepDriver(spec.controller, plant, config)
     with driver:
         rec = play(driver, windows, on_progress)
     if spec.experiment == "posture":

@@ -57,8 +57,9 @@ class ZenohDriver:
     """
 
     def __init__(self, controller: str, plant: Plant, *, log_dir: str | Path | None = None,
-                 status=None) -> None:
+                 status=None, config_file: str | Path | None = None) -> None:
         self.controller = controller
+        self.config_file = None if config_file is None else Path(config_file).resolve()
         self.plant = plant
         self.status = status
         self._log_dir_arg = log_dir
@@ -101,7 +102,8 @@ class ZenohDriver:
         self._spawn("subsea-node", [_exe("subsea-node"), "--sim", "--connect", endpoint, "--arm-id", ARM_ID,
                                     "--log-level", "WARNING"])
         self._spawn("topside", [_exe("topside"), "run", "--sim", "--servo-port", str(link), "--auto-zero",
-                                "--connect", endpoint, "--arm-id", ARM_ID, "--controller", self.controller])
+                                "--connect", endpoint, "--arm-id", ARM_ID, "--controller", self.controller,
+                                *(["--config", str(self.config_file)] if self.config_file else [])])
         self.transport = open_transport(f"zenoh:?connect={endpoint}")
         self.publisher = Publisher(self.transport, "experiment")
         self.transport.subscribe(keys.state(ARM_ID), self._on_sample)

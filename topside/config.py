@@ -69,7 +69,8 @@ class ControlConfig:
     1.51 against 0.76 deg (phi2 at theta_d = 10 deg, a stick-slip draw). On the high-friction
     ``deploy/plants/hard.toml`` it did (1 trial): task 1.56 / 2.66 / 1.70 against 4.36 / 4.51 / 3.27 mm,
     Table I worst 1.59 against 2.55 deg, 300 g residual 1.41 (phi1) against 4.34 deg (phi2), max deviation
-    11.6 deg either way. Not the default yet: it has not been through the soak."""
+    11.6 deg either way. A 25-minute soak with it held every invariant (docs/results/soak_least_tension). Not
+    the default: on the default plant it is no more accurate."""
     integral_deadband_deg: float = 0.15
     """Improved: curvature error (per segment) below which the integral holds still."""
     integral_zone_deg: float = 2.0

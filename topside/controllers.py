@@ -114,14 +114,13 @@ class ImprovedController(Controller):
         n_t = len(sig)
         self._balance = np.eye(n_t) - u @ np.linalg.pinv(u) - np.full((n_t, n_t), 1.0 / n_t)
         self._balance_m = np.zeros((n, n_t))
-        # control.tension_balance = 'least_tension': the same mode, driven to hold the least-loaded tendon of
-        # each antagonist pair (j, j + 2) at the same tension instead of the pairs' sums.
+        # control.tension_balance = 'least_tension': the same modes, fed each antagonist pair's (j, j + 2)
+        # least tension in place of every tendon's own, so they hold the pairs' least-loaded tendons equal
+        # instead of the pairs' sums.
         self._least = control.tension_balance == "least_tension"
-        if self._least:
-            if n_t != 4 or not np.allclose(np.cos(sig[2:] - sig[:2]), -1.0):
-                raise ValueError("tension_balance 'least_tension' needs four tendons per segment in two "
-                                 f"antagonist pairs (j, j + 2), got angles {np.degrees(sig).round(1).tolist()} deg")
-            self._pair_mode = np.array([0.5, -0.5, 0.5, -0.5])
+        if self._least and (n_t != 4 or not np.allclose(np.cos(sig[2:] - sig[:2]), -1.0)):
+            raise ValueError("tension_balance 'least_tension' needs four tendons per segment in two "
+                             f"antagonist pairs (j, j + 2), got angles {np.degrees(sig).round(1).tolist()} deg")
 
     def reset(self, tensions_at_zero_N):
         self._integral_k[:] = 0.0
@@ -225,11 +224,8 @@ class ImprovedController(Controller):
         near_max = t.max(axis=1) > self.limits.tau_warn_N
         shift = np.where(near_max, -abs(c.pretension_gain_m_per_N_s * dt_s * 2.0), shift)
         self._common_m = np.clip(self._common_m + shift, -self.limits.travel_max_m, self.limits.travel_max_m)
-        if self._least:
-            least_gap = np.minimum(t[:, 0], t[:, 2]) - np.minimum(t[:, 1], t[:, 3])
-            self._balance_m += c.pretension_gain_m_per_N_s * dt_s * least_gap[:, None] * self._pair_mode
-        else:
-            self._balance_m += c.pretension_gain_m_per_N_s * dt_s * (t @ self._balance.T)
+        pattern = np.minimum(t, np.roll(t, n_t // 2, axis=1)) if self._least else t
+        self._balance_m += c.pretension_gain_m_per_N_s * dt_s * (pattern @ self._balance.T)
         np.clip(self._balance_m, -self.limits.travel_max_m, self.limits.travel_max_m, out=self._balance_m)
         return command - np.repeat(self._common_m, n_t) + self._balance_m.reshape(-1)
 

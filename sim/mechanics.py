@@ -553,6 +553,32 @@ class ArmMechanics:
         axial = np.cumsum(per_segment[::-1])[::-1]
         return self.friction_moment + self.friction_per_axial_N * axial
 
+    def slip_quantum_rad(self, time_s: float = 0.0) -> np.ndarray:
+        """How far each segment jumps when it breaks away from stiction, at the present state (n,), rad of
+        curvature: the twin's positioning resolution.
+
+        A stuck segment starts to slide once the moment on it reaches its dead band ``D``; sliding, it feels only
+        ``kinetic_ratio * D``, so it goes on until the spring of its backbone and its taut tendons has shed the
+        difference: ``(1 - kinetic_ratio) D / K``, with ``K = u^T K_ii u`` the stiffness of the segment's own
+        2 x 2 block of ``K_b + k_t J_l^T diag(taut) J_l`` along the direction ``u`` of the net moment on it (the
+        way it slides; the other segments are held by their own friction; the softer direction where no moment
+        acts). From a stuck state no command moves a segment by less, so a goal nearer than half of it is met
+        only by the luck of where the last slip landed. Quasi-static model; with inertia the slide overshoots
+        further. ``tests/test_twin_physics.py`` checks it against the jumps of a slowly pulled segment.
+        """
+        tau = self.tensions_N()
+        band = self.dead_band_Nm(tau)
+        weights = self.tendon_stiffness * (tau > 0.0)
+        full = np.diag(np.repeat(self.stiffness, 2)) + self.jacobian_t @ (weights[:, None] * self.jacobian)
+        force = self.net_forces(time_s)
+        out = np.empty(self.n)
+        for i in range(self.n):
+            block = full[2 * i:2 * i + 2, 2 * i:2 * i + 2]
+            size = math.hypot(force[i, 0], force[i, 1])
+            stiff = force[i] @ block @ force[i] / size ** 2 if size > 1e-12 else np.linalg.eigvalsh(block)[0]
+            out[i] = (1.0 - self.kinetic_ratio) * band[i] / stiff
+        return out
+
     def advance(self, dt_s: float, free_length_m: np.ndarray, time_s: float) -> None:
         """Move the arm over ``dt_s`` with tendon free lengths ``free_length_m`` (n*n_t,).
 

@@ -75,6 +75,12 @@ def test_short_task_and_disturbance_runs_both_controllers(tmp_path):
     # Servos sent to the loaded goals at the instant the load lands do better than locked ones, never worse.
     oracle = d["feedforward_oracle"]["max_deviation_deg"]
     assert max(oracle) < max(worst) and "feed-forward oracle" in (out / "report.md").read_text()
+    # The payload loads the proximal tendons, and their friction with them: the stick-slip jump of segments 1
+    # and 2 grows under it (segment 3 carries little of it). As phi at theta_d = 10 deg, segment 2's is large.
+    quantum = d["feedforward_oracle"]["slip_quantum_deg"]
+    assert all(quantum["loaded"][i] > 1.5 * quantum["unloaded"][i] for i in (0, 1))
+    assert quantum["loaded_as_phi"][1] == pytest.approx(quantum["loaded"][1] / 10.0 * 57.29578, rel=1e-6)
+    assert "positioning resolution" in (out / "report.md").read_text()
 
 
 def _synthetic(err_deg_of_t) -> Recording:

@@ -195,3 +195,35 @@ def test_dump_plant_parses_back_to_the_default(capsys, tmp_path):
     path.write_text("[mechanics]\ntendon_stiffness_N_per_m = -5\n")
     assert twin_main(["--plant", str(path), "--check"]) == 2
     assert "mechanics.tendon_stiffness_N_per_m" in capsys.readouterr().err
+
+
+def test_a_slowly_pulled_segment_jumps_by_its_slip_quantum():
+    # Stick-slip: the moment on a stuck segment builds up to the dead band D, then the segment slides against
+    # kinetic_ratio * D until its springs have shed the rest: (1 - ratio) D / K (ArmMechanics.slip_quantum_rad).
+    plant = Plant.from_dict({"mechanics": {"segment_wet_weight_N": [0.0] * 3}})
+    twin = Twin(plant)
+    mech = twin.mechanics
+    payout = np.zeros(12)
+    payout[0] = -0.006
+    twin.set_tendon_payout_m(payout)
+    _settle(twin)
+    jumps, predicted = [], []
+    k_prev, start, quantum = twin.k[0].copy(), None, mech.slip_quantum_rad()[0]
+    while len(jumps) < 3:
+        payout[0] -= 1e-6  # 1 um per 10 ms: the pull grows far slower than a slide lasts (about 50 ms)
+        twin.set_tendon_payout_m(payout)
+        twin.step(0.01)
+        k = twin.k[0].copy()
+        moved = np.linalg.norm(k - k_prev) > 1e-9
+        if moved and start is None:
+            start = k_prev
+            predicted.append(quantum)
+        elif not moved and start is not None:
+            jumps.append(np.linalg.norm(k_prev - start))
+            start = None
+        if not moved:
+            quantum = mech.slip_quantum_rad()[0]
+        k_prev = k
+        assert payout[0] > -0.02, "the segment never broke away"
+    assert np.degrees(jumps[0]) > 0.2  # a real jump, far above the IMU's resolution
+    assert np.allclose(jumps, predicted, rtol=0.1)

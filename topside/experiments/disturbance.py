@@ -14,6 +14,8 @@ The headline figures (``max_deviation_deg``, ``recovery_s``, ``residual_deg``) a
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from topside.experiments import metrics as m
@@ -127,10 +129,12 @@ def feedforward_oracle(plant, controller: str = "improved", mass_kg: float = LOC
     system, q_d = _held_system(plant, controller, config_file)
     with system:
         ids = list(system.config.servo.ids)
+        quantum_unloaded = _slip_quantum_deg(system)
         system.sim_command("payload", mass_kg=mass_kg)
         system.run_for(ORACLE_HOLD_S)
         loaded = {i: system.servo_bus.read_register(i, "goal_position") for i in ids}
         held_loaded = _deviation_deg(system, q_d)
+        quantum_loaded = _slip_quantum_deg(system)
         system.sim_command("payload", mass_kg=0.0)
         system.run_for(ORACLE_HOLD_S)
         system.paused.add("topside")
@@ -141,8 +145,23 @@ def feedforward_oracle(plant, controller: str = "improved", mass_kg: float = LOC
             "max_deviation_deg": dev.max(axis=0).tolist(),
             "at_s": [float(t[j]) for j in dev.argmax(axis=0)],
             "held_under_load_deg": held_loaded.tolist(),
+            "slip_quantum_deg": {"unloaded": quantum_unloaded, "loaded": quantum_loaded,
+                                 "loaded_as_phi": _as_phi_deg(quantum_loaded, q_d[:, 1])},
             "what": "servos sent to the goals of a long hold under the same load at the instant it is attached: "
                     "the best any law can do with these servos"}
+
+
+def _slip_quantum_deg(system) -> list[float]:
+    """The twin's stick-slip jump per segment at its present state, degrees of curvature
+    (``ArmMechanics.slip_quantum_rad``): the finest step a law can move a stuck segment by."""
+    twin = system.twin
+    return np.degrees(twin.mechanics.slip_quantum_rad(twin.time_s)).tolist()
+
+
+def _as_phi_deg(curvature_deg: list[float], theta_d_rad: np.ndarray) -> list[float | None]:
+    """A curvature error sideways to the bend, as the phi error it makes at ``theta_d`` (None below 5 deg)."""
+    return [math.degrees(math.radians(v) / abs(t)) if abs(t) >= math.radians(5.0) else None
+            for v, t in zip(curvature_deg, theta_d_rad, strict=True)]
 
 
 def variable_names(n_segments: int) -> list[str]:

@@ -190,6 +190,21 @@ def _run_markdown(run: dict) -> list[str]:
                       "| feed-forward oracle | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|",
                       f"| max over {oracle['watch_s']:.0f} s (deg) | "
                       + " | ".join(_f(v) for v in oracle["max_deviation_deg"]) + " |", ""]
+            quantum = oracle.get("slip_quantum_deg")
+            if quantum:
+                segs = [f"segment {i + 1}" for i in range(len(quantum["loaded"]))]
+                lines += ["The twin's positioning resolution (`ArmMechanics.slip_quantum_rad`): a stuck segment breaks "
+                          "away when the moment on it reaches its friction band D and slides on until its springs "
+                          "have shed (1 - kinetic ratio) D, so no command moves it by less than this jump. The band "
+                          "grows with the tendon load, so the payload coarsens it. A residual below half a jump is "
+                          "the luck of where the last slip landed; as a phi error it is divided by theta_d:", "",
+                          "| slip quantum | " + " | ".join(segs) + " |", "|---" * (len(segs) + 1) + "|",
+                          "| holding q_d, no payload (deg of curvature) | "
+                          + " | ".join(_f(v) for v in quantum["unloaded"]) + " |",
+                          f"| holding q_d under {oracle['mass_kg'] * 1e3:.0f} g (deg of curvature) | "
+                          + " | ".join(_f(v) for v in quantum["loaded"]) + " |",
+                          "| the same, as a phi error at theta_d (deg) | "
+                          + " | ".join("-" if v is None else _f(v) for v in quantum["loaded_as_phi"]) + " |", ""]
         lines += ["Every phase of trial 1 (max deviation / recovery s / residual, worst variable):", "",
                   "| phase | max dev (deg) | worst var | recovery (s) | residual (deg) |", "|---|---|---|---|---|"]
         for p in d["per_trial"][0]["phases"]:

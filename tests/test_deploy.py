@@ -199,6 +199,23 @@ def test_example_node_configs_load_with_the_nodes_own_loaders():
     assert topside.servo.ids == tuple(range(1, 13)) and len(topside.load_cells.channels) == 12
 
 
+def test_every_plant_file_loads_and_changes_what_its_name_says():
+    from sim.plant import Plant
+
+    files = sorted((ROOT / "deploy" / "plants").glob("*.toml"))
+    plants = {f.stem: Plant.from_toml(f) for f in files}
+    assert {"hard", "extreme", "inertial", "smooth", "quiet_imu"} <= set(plants)
+    default = Plant()
+    assert plants["inertial"].mechanics.inertia and not default.mechanics.inertia
+    smooth, base = plants["smooth"].mechanics, default.mechanics
+    assert smooth.friction_axial_coeff == pytest.approx(base.friction_axial_coeff / 4)
+    assert list(smooth.friction_moment_Nm) == pytest.approx([v / 4 for v in base.friction_moment_Nm])
+    assert plants["smooth"].imu == default.imu
+    quiet = plants["quiet_imu"].imu
+    assert 0.0 < quiet.noise_deg < default.imu.noise_deg / 10 and quiet.heading_drift_deg_per_min == 0.0
+    assert plants["quiet_imu"].mechanics == default.mechanics
+
+
 def test_systemd_units_wait_for_the_network_and_restart():
     units = sorted((ROOT / "deploy" / "systemd").glob("*.service"))
     assert [u.name for u in units] == ["subsea-node.service", "topside.service", "zenoh-router.service"]

@@ -233,9 +233,12 @@ def _differences() -> list[str]:
             "- The twin is PCC by construction (each segment is a constant-curvature arc); the real arm is not "
             "(bead stick-slip, shear, twist), which inflates the paper's tip errors and its phi3 errors where "
             "segment 3 bends out of the plane of segments 1-2 (postures 7-8).",
-            "- The twin's friction, tendon stretch and routing are parameters (see the plant file); the paper "
-            "controller's residual error comes mostly from the dead band of the bead friction and the tendon "
-            "stretch that the purely proportional law `gamma J_l (q_d - q)` never integrates away.",
+            "- The twin's friction, tendon stretch and routing are parameters (see the plant file). Both laws "
+            "integrate (the paper's adds `gamma J_l (q_d - q)` to the tendon lengths every cycle), so both settle "
+            "where the IMU estimate meets the goal, within a stick-slip jump of the beads (the slip quantum "
+            "under 'Disturbance mitigation'); the paper's law gets there slower and stops farther off. On a twin "
+            "that is exactly PCC both end 1-3 mm from the goal at the tip on the default plant, so the twin "
+            "cannot show the paper's 26 / 15 mm for its law, nor a 3x lower error for ours.",
             "- Payload: the twin's 200/300 g masses are point loads at the tip with buoyancy of steel; the "
             "paper's hang from a line and swing.",
             "- Pushes: the paper pushes with a rod by hand; ours are seeded point forces of 1-2 N for 1 s at "

@@ -448,3 +448,24 @@ def test_on_the_boat_a_restarted_topside_waits_in_ready_with_the_saved_zero(tmp_
         assert np.max(_kappa_error_deg(np.asarray(system.twin.q), bent_true)) < 1.0
     finally:
         system.close()
+
+
+def test_a_non_finite_command_never_reaches_the_servos(system):
+    # A controller that returns NaN (a law of one's own, a corner it did not foresee): the servos keep their
+    # goals, one error event names it, and control takes up again once the law gives numbers.
+    system.goto_config(degrees_to_q((0, 0, 0), (20, 0, 0)))
+    system.run_for(5.0)
+    controller = system.topside.controller
+    real_update = controller.update
+    controller.update = lambda *a, **k: np.full_like(real_update(*a, **k), np.nan)
+    goals = _goals(system)
+    system.run_for(1.0)
+    assert _goals(system) == goals
+    assert system.topside.safety.mode == "ACTIVE"
+    faults = _events(system, {"control_fault"})
+    assert faults and "non-finite" in faults[0].text and "'improved'" in faults[0].text
+    del controller.update  # the instance attribute goes: the class's own update again
+    system.goto_config(degrees_to_q((0, 0, 0), (30, 0, 0)))
+    system.run_for(8.0)
+    assert _goals(system) != goals
+    assert abs(np.degrees(system.twin.q[0, 1]) - 30.0) < 1.0

@@ -669,6 +669,15 @@ class TopsideNode:
             dt = min(max(now_s - self._last_control_s, 0.5 * dt), 2.0 * dt)
         self._last_control_s = now_s
         proposed = self.controller.update(self.q.copy(), self.q_goal, self.l_cmd, self.tensions, dt)
+        if not np.all(np.isfinite(proposed)):
+            # A law of one's own (or a corner a law did not foresee) must not reach the servos as NaN: they keep
+            # their goals, and the law takes up again from where the arm is and what the motors hold.
+            bad = np.flatnonzero(~np.isfinite(proposed)).tolist()
+            self._event("error", "control_fault", f"controller {self.controller.name!r} gave a non-finite command "
+                        f"for tendons {bad}: the servos keep their goals; the controller restarts from the arm's "
+                        "present configuration", now_s=now_s)
+            self.controller.resume(self.q.copy(), self.l_cmd.copy())
+            return
         path = (self.geometry.tendon_lengths(self.q) - self._rest_lengths).reshape(-1)
         result = self.supervisor.apply(self.l_cmd, proposed, self.tensions, expected_stretch_m=path - self.l_cmd)
         for level, code, text in result.events:

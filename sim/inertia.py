@@ -106,9 +106,7 @@ class InertialDynamics:
         """``K + k_t J_l^T diag(taut) J_l`` (2n, 2n): the stiffness with the taut tendons (one byte each)."""
         cached = self._stiff.get(taut)
         if cached is None:
-            mech = self.mech
-            weights = mech.tendon_stiffness * np.frombuffer(taut, dtype=bool).astype(float)
-            cached = np.diag(self._stiffness2) + mech.jacobian_t @ (weights[:, None] * mech.jacobian)
+            cached = self.mech.stiffness_matrix(np.frombuffer(taut, dtype=bool))
             self._stiff[taut] = cached
         return cached
 

@@ -553,6 +553,12 @@ class ArmMechanics:
         axial = np.cumsum(per_segment[::-1])[::-1]
         return self.friction_moment + self.friction_per_axial_N * axial
 
+    def stiffness_matrix(self, taut: np.ndarray) -> np.ndarray:
+        """``K_b + k_t J_l^T diag(taut) J_l`` (2n, 2n), N m / rad: the backbone's stiffness and that of the taut
+        tendons (``taut``, (n*n_t,) bool) holding their free lengths."""
+        weights = self.tendon_stiffness * np.asarray(taut, dtype=float)
+        return np.diag(np.repeat(self.stiffness, 2)) + self.jacobian_t @ (weights[:, None] * self.jacobian)
+
     def slip_quantum_rad(self, time_s: float = 0.0) -> np.ndarray:
         """How far each segment jumps when it breaks away from stiction, at the present state (n,), rad of
         curvature: the twin's positioning resolution.
@@ -568,8 +574,7 @@ class ArmMechanics:
         """
         tau = self.tensions_N()
         band = self.dead_band_Nm(tau)
-        weights = self.tendon_stiffness * (tau > 0.0)
-        full = np.diag(np.repeat(self.stiffness, 2)) + self.jacobian_t @ (weights[:, None] * self.jacobian)
+        full = self.stiffness_matrix(tau > 0.0)
         force = self.net_forces(time_s)
         out = np.empty(self.n)
         for i in range(self.n):

@@ -159,8 +159,9 @@ def _slip_quantum_deg(system) -> list[float]:
 
 
 def _as_phi_deg(curvature_deg: list[float], theta_d_rad: np.ndarray) -> list[float | None]:
-    """A curvature error sideways to the bend, as the phi error it makes at ``theta_d`` (None below 5 deg)."""
-    return [math.degrees(math.radians(v) / abs(t)) if abs(t) >= math.radians(5.0) else None
+    """A curvature error sideways to the bend, as the phi error it makes at ``theta_d`` (None where phi is not
+    defined, below ``metrics.PHI_DEFINED_DEG``)."""
+    return [math.degrees(math.radians(v) / abs(t)) if abs(t) >= math.radians(m.PHI_DEFINED_DEG) else None
             for v, t in zip(curvature_deg, theta_d_rad, strict=True)]
 
 

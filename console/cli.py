@@ -14,12 +14,15 @@ import ipaddress
 import logging
 import sys
 import tomllib
+from typing import TYPE_CHECKING
 
-from console.app import Console, ConsoleConfig
 from console.colors import TensionLimits
 from pcc import ArmGeometry, GeometryError
 from protocol.cli_args import add_transport_arguments, transport_from_args
 from protocol.runtime import stop_on_signals
+
+if TYPE_CHECKING:
+    from console.app import ConsoleConfig
 
 log = logging.getLogger(__name__)
 
@@ -57,6 +60,8 @@ def is_loopback(host: str) -> bool:
 
 def config_from_args(args: argparse.Namespace) -> ConsoleConfig:
     """The console's configuration; raises ``ValueError`` naming the file and key that is wrong."""
+    from console.app import ConsoleConfig  # viser: only when the console runs, so `topside --help` stays quick
+
     geometry, limits, theta_max_deg = ArmGeometry.paper(), TensionLimits(), 90.0
     if args.config:
         try:
@@ -79,6 +84,8 @@ def config_from_args(args: argparse.Namespace) -> ConsoleConfig:
 
 
 def run_console(args: argparse.Namespace) -> int:
+    from console.app import Console
+
     try:
         config = config_from_args(args)
     except ValueError as exc:

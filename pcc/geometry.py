@@ -118,6 +118,89 @@ def _through_segment(rot: tuple, origin: tuple, kx: float, ky: float, length: fl
     return bend_rotation(rot, kx, ky, a, b), (px, py, pz)
 
 
+def _segment_partials(kx: float, ky: float, length: float, s: float, a: float, b: float, a_s: float, b_s: float,
+                      rx: float, ry: float, rz: float) -> tuple[float, float, float, float, float, float]:
+    """``dt/dk + (dR/dk) r`` of one segment in its base frame, columns ``k_x`` then ``k_y`` (6 floats:
+    ``v0x, v1x, v2x, v0y, v1y, v2y``): how a point fixed at ``r`` in the segment's tip frame moves with its
+    curvature vector. ``s = |k|^2``; ``a, b, a_s, b_s`` its arc coefficients and their ``s``-derivatives.
+    Linear in ``(length, r)``: ``w`` times it is the same call with ``w length, w r``.
+
+    Example: a straight segment of 0.5 m and ``r = 0`` -> ``(0.25, 0, 0, 0, 0.25, 0)`` (its tip moves by
+    ``L/2`` per unit of bend).
+    """
+    da_x, db_x, da_y, db_y = 2.0 * a_s * kx, 2.0 * b_s * kx, 2.0 * a_s * ky, 2.0 * b_s * ky
+    cross_x = -db_x * kx * ky - b * ky
+    cross_y = -db_y * kx * ky - b * kx
+    return (
+        length * (db_x * kx + b) + (-db_x * kx * kx - 2.0 * b * kx) * rx + cross_x * ry + (da_x * kx + a) * rz,
+        length * db_x * ky + cross_x * rx - db_x * ky * ky * ry + da_x * ky * rz,
+        length * da_x - (da_x * kx + a) * rx - da_x * ky * ry - (db_x * s + 2.0 * b * kx) * rz,
+        length * db_y * kx - db_y * kx * kx * rx + cross_y * ry + da_y * kx * rz,
+        length * (db_y * ky + b) + cross_y * rx + (-db_y * ky * ky - 2.0 * b * ky) * ry + (da_y * ky + a) * rz,
+        length * da_y - da_y * kx * rx - (da_y * ky + a) * ry - (db_y * s + 2.0 * b * ky) * rz,
+    )
+
+
+def _weight_forces_scalar(kx_seq: list[float], ky_seq: list[float], lengths: list[float],
+                          gravity: tuple[float, float, float], weights: list[float], points: int,
+                          payload: float) -> list[float]:
+    """Generalised force (2n floats) of dead weights along the unit ``gravity``: ``weights[i] / points`` at
+    fractions ``(j + 1/2) / points`` of segment i's arc and ``payload`` at the tip, by virtual work
+    ``Q_i = sum_p w_p (dp_p/dk_i)^T g``. The weights beyond segment i act through the segment as their total
+    at their centroid (``dp/dk_i`` is linear in the point's place in the tip frame); those on it through the
+    part of its arc below them (``d/dk [t(f k, f L)] = f t'(f k, f L)``)."""
+    n = len(kx_seq)
+    gx, gy, gz = gravity
+    fractions = [(j + 0.5) / points for j in range(points)]
+    rot, px, py, pz = _IDENTITY9, 0.0, 0.0, 0.0
+    rots, origins, coeffs, sums = [], [], [], []
+    for i in range(n):
+        kx, ky, length = kx_seq[i], ky_seq[i], lengths[i]
+        s = kx * kx + ky * ky
+        a, b, a_s, b_s, _ = arc_coefficients_scalar(s)
+        coeffs.append((kx, ky, length, s, a, b, a_s, b_s))
+        rots.append(rot)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
+        w = weights[i] / points
+        sx = sy = sz = 0.0  # weight times position of the points on this segment, base frame
+        along = []
+        for f in fractions:
+            af, bf, af_s, bf_s, _ = arc_coefficients_scalar(f * f * s)
+            along.append((f, af, bf, af_s, bf_s))
+            tx, ty, tz = f * length * bf * f * kx, f * length * bf * f * ky, f * length * af
+            sx += w * (px + r00 * tx + r01 * ty + r02 * tz)
+            sy += w * (py + r10 * tx + r11 * ty + r12 * tz)
+            sz += w * (pz + r20 * tx + r21 * ty + r22 * tz)
+        sums.append((sx, sy, sz, along))
+        rot, (px, py, pz) = _through_segment(rot, (px, py, pz), kx, ky, length, a, b)
+        origins.append((px, py, pz, rot))
+    out = [0.0] * (2 * n)
+    total = payload
+    mx, my, mz = payload * px, payload * py, payload * pz  # weight times position of what lies beyond
+    for i in range(n - 1, -1, -1):
+        kx, ky, length, s, a, b, a_s, b_s = coeffs[i]
+        p00, p01, p02, p10, p11, p12, p20, p21, p22 = rots[i]
+        lx = p00 * gx + p10 * gy + p20 * gz  # gravity in the segment's base frame
+        ly = p01 * gx + p11 * gy + p21 * gz
+        lz = p02 * gx + p12 * gy + p22 * gz
+        ox, oy, oz, q = origins[i]
+        dx, dy, dz = mx - total * ox, my - total * oy, mz - total * oz
+        v = _segment_partials(kx, ky, total * length, s, a, b, a_s, b_s,
+                              q[0] * dx + q[3] * dy + q[6] * dz, q[1] * dx + q[4] * dy + q[7] * dz,
+                              q[2] * dx + q[5] * dy + q[8] * dz)
+        qx = lx * v[0] + ly * v[1] + lz * v[2]
+        qy = lx * v[3] + ly * v[4] + lz * v[5]
+        w = weights[i] / points
+        for f, af, bf, af_s, bf_s in sums[i][3]:
+            u = _segment_partials(f * kx, f * ky, w * f * f * length, f * f * s, af, bf, af_s, bf_s, 0.0, 0.0, 0.0)
+            qx += lx * u[0] + ly * u[1] + lz * u[2]
+            qy += lx * u[3] + ly * u[4] + lz * u[5]
+        out[2 * i], out[2 * i + 1] = qx, qy
+        total += weights[i]
+        mx, my, mz = mx + sums[i][0], my + sums[i][1], mz + sums[i][2]
+    return out
+
+
 def _tip_and_jacobian_scalar(
     kx_seq: list[float], ky_seq: list[float], lengths: list[float], with_jacobian: bool = True
 ) -> tuple[list[float], list[list[float]] | None]:
@@ -150,15 +233,7 @@ def _tip_and_jacobian_scalar(
         rx = q00 * dx + q10 * dy + q20 * dz
         ry = q01 * dx + q11 * dy + q21 * dz
         rz = q02 * dx + q12 * dy + q22 * dz
-        da_x, db_x, da_y, db_y = 2.0 * a_s * kx, 2.0 * b_s * kx, 2.0 * a_s * ky, 2.0 * b_s * ky
-        cross_x = -db_x * kx * ky - b * ky
-        cross_y = -db_y * kx * ky - b * kx
-        v0x = length * (db_x * kx + b) + (-db_x * kx * kx - 2.0 * b * kx) * rx + cross_x * ry + (da_x * kx + a) * rz
-        v1x = length * db_x * ky + cross_x * rx - db_x * ky * ky * ry + da_x * ky * rz
-        v2x = length * da_x - (da_x * kx + a) * rx - da_x * ky * ry - (db_x * s + 2.0 * b * kx) * rz
-        v0y = length * db_y * kx - db_y * kx * kx * rx + cross_y * ry + da_y * kx * rz
-        v1y = length * (db_y * ky + b) + cross_y * rx + (-db_y * ky * ky - 2.0 * b * ky) * ry + (da_y * ky + a) * rz
-        v2y = length * da_y - da_y * kx * rx - (da_y * ky + a) * ry - (db_y * s + 2.0 * b * ky) * rz
+        v0x, v1x, v2x, v0y, v1y, v2y = _segment_partials(kx, ky, length, s, a, b, a_s, b_s, rx, ry, rz)
         p00, p01, p02, p10, p11, p12, p20, p21, p22 = rots[i]
         jx.append(p00 * v0x + p01 * v1x + p02 * v2x)
         jx.append(p00 * v0y + p01 * v1y + p02 * v2y)
@@ -657,6 +732,27 @@ class ArmGeometry:
         v[:, 2, 1] = length * da_y - da_y * kx * rx - (da_y * ky + a) * ry - (db_y * s + 2.0 * b * ky) * rz
         jac = np.matmul(rot_0[:-1], v)  # (n, 3, 2)
         return tip.copy(), jac.transpose(1, 0, 2).reshape(3, 2 * n)
+
+    def weight_forces_kappa(self, k: Any, gravity: Any, weights_N: Any, points: int = 4,
+                            payload_N: float = 0.0) -> np.ndarray:
+        """Generalised force ``(n, 2)`` (N m per unit of curvature) of each segment's weight ``weights_N[i]``
+        lumped on ``points`` points at ``(j + 1/2) / points`` of its arc, and ``payload_N`` at the tip, all
+        along the unit ``gravity`` (base frame): ``-dV/dk``, ``V = -sum w g . p(k)``, by virtual work.
+
+        Example (paper arm, straight, gravity ``(1, 0, 0)``, 1 N per segment, 4 points): a point at fraction
+        ``f`` of a straight segment moves by ``f^2 L / 2`` per unit of its ``k_x``, so segment 3 feels
+        ``(1/4) (L_3/2) (1 + 9 + 25 + 49) / 64 = 0.0547`` N m; segment 1 its own 0.0547 plus the 2 N beyond it,
+        whose centroid is ``L`` above its tip: ``2 (L_1 / 2 + L) = 1.0``, in all ``1.0547`` N m.
+        """
+        kk = self._check_q(k, "k")
+        g = np.asarray(gravity, dtype=float).reshape(3)
+        w = np.asarray(weights_N, dtype=float).reshape(-1)
+        if w.shape != (self.n_segments,):
+            raise ValueError(f"weights_N must have {self.n_segments} entries, got {w.shape[0]}")
+        out = _weight_forces_scalar(kk[:, 0].tolist(), kk[:, 1].tolist(), self._lengths_list,
+                                    (float(g[0]), float(g[1]), float(g[2])), w.tolist(), int(points),
+                                    float(payload_N))
+        return np.array(out).reshape(self.n_segments, 2)
 
     def position_jacobian(self, q: Any, coords: str = "phitheta") -> np.ndarray:
         """Analytic Jacobian of the tip position, shape ``(3, 2n)``.

@@ -12,6 +12,12 @@ from lab.launch import free_port
 __all__ = ["free_port", "wait_for"]
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The tests marked ``slow`` run first: pytest-xdist hands out the first quarter of the tests round-robin,
+    so the long ones start on both workers at once and the short ones fill in after, instead of one long test
+    starting last beside an idle worker."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
 
 def wait_for(condition: Callable[[], object], timeout_s: float = 5.0, what: str = "condition",
              poll_s: float = 0.005) -> object:

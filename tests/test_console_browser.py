@@ -5,7 +5,8 @@ One test function (one browser start-up, one system start-up): the page says "no
 comes up, draws the arm (a screenshot; into docs/console.png with UPDATE_SCREENSHOT=1), sends nothing while
 "Enable commands" is off, then
 holds, runs and steers the arm to a tip target that the twin's true tip reaches within 10 mm; meanwhile a
-second browser sees the arm with its own switch off, and closing its tab sends nothing; a malformed target
+second tab (a second viser client, as a second operator's browser is) sees the arm with its own switch off, and
+closing it sends nothing; a malformed target
 sends nothing and an unreachable one shows the topside's refusal. With ``-s`` it prints each step's time.
 """
 
@@ -25,7 +26,7 @@ from conftest import free_port, wait_for
 from lab.launch import SplitSystem
 from protocol import ArmState, Event, ModeCommand, ProtocolError, Setpoint, SimTruth, decode, keys
 
-pytestmark = pytest.mark.system
+pytestmark = [pytest.mark.system, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = "/usr/bin/chromium"
@@ -38,6 +39,9 @@ NOT_ARMED = "Commands are disabled: tick"
 SCENE_HZ = 5.0
 """The 3-D view's rate here (default 25 Hz): without a GPU, software WebGL at 25 Hz makes each Playwright action
 take seconds on a 2-core machine (measured 1.8 s per click at 25 Hz, 0.3 s at 1 Hz)."""
+VIEWPORT = {"width": 1100, "height": 700} if os.environ.get("UPDATE_SCREENSHOT") else {"width": 720, "height": 460}
+"""The README's screenshot at its size; a test run at about half the pixels (software WebGL draws every pixel on
+the CPU: measured 43-54 s for this test alone at 1100 x 700)."""
 STEP_S = 45.0
 """Deadline of each step on this slow, shared machine (the steps take a few seconds each)."""
 
@@ -114,7 +118,7 @@ def test_console_commands_the_arm_from_a_real_browser(tmp_path):
     try:
         with sync_api.sync_playwright() as playwright:
             browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-            page = browser.new_page(viewport={"width": 1100, "height": 700})
+            page = browser.new_context(viewport=VIEWPORT).new_page()
             url = f"http://127.0.0.1:{port}/"
 
             def page_loads():
@@ -175,14 +179,15 @@ def test_console_commands_the_arm_from_a_real_browser(tmp_path):
             page.get_by_role("button", name="Go to target").click()
             wait_for(lambda: len(traffic.sent()) == 3, STEP_S, "the set-point on arm/<id>/cmd/setpoint", poll_s=0.05)
 
-            # While the arm moves: a second browser (small: its rendering costs CPU) sees the same arm with its
-            # own switch off (this one's is on); closing its tab sends nothing.
-            other = browser.new_context(viewport={"width": 480, "height": 320}).new_page()
+            # While the arm moves: a second tab (small: its rendering costs CPU) sees the same arm with its
+            # own switch off (this one's is on); closing it sends nothing.
+            other = page.context.new_page()  # a tab of its own (its own viser client), the bundle cached
+            other.set_viewport_size({"width": 320, "height": 240})
             other.goto(url)
             other.get_by_text("Mode", exact=False).first.wait_for(timeout=STEP_S * 1e3)
             page.get_by_text("Browsers connected: 2").first.wait_for(timeout=STEP_S * 1e3)
             assert not other.get_by_label("Enable commands").is_checked() and armed.is_checked()
-            other.context.close()
+            other.close()
             page.get_by_text("Browsers connected: 1").first.wait_for(timeout=STEP_S * 1e3)
             step("a second browser came and went")
 

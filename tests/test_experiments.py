@@ -22,6 +22,7 @@ def _finite(values) -> bool:
     return all(v is None or math.isfinite(v) for v in np.ravel(values))
 
 
+@pytest.mark.slow
 def test_short_lockstep_posture_run_writes_report_and_figures(tmp_path):
     out = tmp_path / "out"
     result = run("posture", "improved", plant=Plant(), plant_name="default", trials=2, dwell_s=7.0, seed=3,
@@ -48,7 +49,8 @@ def test_short_lockstep_posture_run_writes_report_and_figures(tmp_path):
     assert result["figures"]
 
 
-def test_short_task_and_disturbance_runs_both_controllers(tmp_path):
+@pytest.mark.slow
+def test_short_task_run_covers_both_controllers(tmp_path):
     out = tmp_path / "td"
     run("task", "both", plant=Plant(), plant_name="default", trials=1, dwell_s=7.0, seed=0, out=out, jobs=2,
         targets=2, progress=False)
@@ -57,6 +59,10 @@ def test_short_task_and_disturbance_runs_both_controllers(tmp_path):
     for r in data["runs"]:
         assert set(r["task"]["rmse_m"]) == {"x", "y", "z"} and len(r["task"]["targets"]) == 2
         assert all(0.0 <= v < 0.3 for v in r["task"]["rmse_m"].values())
+
+
+@pytest.mark.slow
+def test_short_disturbance_run_reports_the_locked_sag_the_oracle_and_the_slip_quantum(tmp_path):
     out = tmp_path / "dist"
     run("disturbance", "improved", plant=Plant(), plant_name="default", trials=1, dwell_s=18.0, seed=0, out=out,
         jobs=1, progress=False)
@@ -93,6 +99,7 @@ def _synthetic(err_deg_of_t) -> Recording:
                      windows=[("settle", 0.0, 10.0), ("payload 300 g", 10.0, 20.0)])
 
 
+@pytest.mark.slow
 def test_an_experiment_runs_the_topside_configuration_it_is_given(tmp_path):
     # The same posture with the law's feedback switched off by the file (feed-forward only): the arm stops
     # where the nominal model puts it, far from the goal; the report names the file.

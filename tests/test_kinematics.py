@@ -262,3 +262,35 @@ def test_24_segment_arm_uses_the_vectorised_path_correctly():
     np.testing.assert_allclose(geom.tip(q)[:3, 3], pos, atol=1e-10)
     jk = geom.position_jacobian(q, coords="kappa")
     np.testing.assert_allclose(jk, _fd(lambda kk: geom.tip_kappa(kk)[:3, 3], to_kappa(q), 1e-6), atol=1e-8)
+
+
+@pytest.mark.parametrize("points", [1, 2, 4])
+def test_weight_forces_are_the_gradient_of_the_potential(points):
+    # -dV/dk by central differences of the potential of the same lumped weights, placed by frames_along
+    # (a different code path from the virtual-work sums), on random bent arms, a tilted gravity and a payload.
+    geometry = ArmGeometry.paper()
+    rng = np.random.default_rng(11)
+    fractions = (np.arange(points) + 0.5) / points
+    for _ in range(4):
+        k = rng.normal(scale=0.7, size=(3, 2))
+        gravity = rng.normal(size=3)
+        gravity /= np.linalg.norm(gravity)
+        weights = rng.uniform(0.5, 3.0, size=3)
+
+        def potential(kk, weights=weights, gravity=gravity):
+            q = from_kappa(kk)
+            places = geometry.frames_along(q, fractions)[:, :, :3, 3]
+            tip = geometry.tip(q)[:3, 3]
+            return -float(np.sum((weights[:, None] / points) * (places @ gravity))) - 1.5 * float(tip @ gravity)
+
+        numeric = np.empty((3, 2))
+        for idx in np.ndindex(3, 2):
+            kp, km = k.copy(), k.copy()
+            kp[idx] += 1e-6
+            km[idx] -= 1e-6
+            numeric[idx] = -(potential(kp) - potential(km)) / 2e-6
+        analytic = geometry.weight_forces_kappa(k, gravity, weights, points, payload_N=1.5)
+        np.testing.assert_allclose(analytic, numeric, atol=1e-7)
+    # the docstring's example: straight, gravity along x, 1 N per segment on 4 points
+    np.testing.assert_allclose(geometry.weight_forces_kappa(np.zeros((3, 2)), (1.0, 0.0, 0.0), (1.0, 1.0, 1.0))[:, 0],
+                               [1.0546875, 0.3880208, 0.0546875], atol=1e-6)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from lab.experiments import disturbance, report
 from lab.experiments.postures import disturbance_q
@@ -15,6 +16,7 @@ from protocol import keys
 from topside.config import TopsideConfig
 
 
+@pytest.mark.slow
 def test_a_300_g_payload_is_estimated_within_15_percent_and_its_landing_and_leaving_are_events():
     system = LockstepSystem(TopsideConfig())
     events = []

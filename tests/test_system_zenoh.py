@@ -111,6 +111,7 @@ def test_set_point_is_reached_and_a_killed_subsea_node_holds_then_resumes(system
     wait_for(reached, 20.0, "the set-point held after resuming", poll_s=0.1)
 
 
+@pytest.mark.slow
 def test_operator_cli_commands_the_running_arm(system):
     """``topside goto``, ``status --once`` and ``mode`` as a user types them, against the running processes."""
     import subprocess

@@ -56,6 +56,7 @@ def system():
     s.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("controller", ["improved", "paper"])
 def test_every_table_i_posture_is_reached_and_held(controller):
     # 10 s per posture: the ramp (20 deg/s) and the settling take under 7 s; the last 3 s are judged.
@@ -84,6 +85,7 @@ def test_a_task_space_target_is_reached(system):
     assert system.topside.commands.goal.tip is not None
 
 
+@pytest.mark.slow
 def test_a_300_g_tip_load_is_rejected(system):
     q_d = degrees_to_q((-90, -90, -90), (40, 10, 35))
     system.goto_config(q_d)

@@ -38,11 +38,10 @@ import numpy as np
 
 from pcc.geometry import ArmGeometry, to_kappa
 from topside.config import LoadConfig, NominalModelConfig
+from topside.shape import MASS_POINTS
 
 G_M_S2 = 9.80665
 WATER_DENSITY_KG_M3 = 1000.0
-WEIGHT_POINTS = (0.25, 0.75)
-"""Arc fractions of each segment where the nominal model lumps half of its wet weight."""
 SETTLED_FRACTION = 0.05
 """A landing is announced once the estimate moved by less than this fraction over ``load.confirm_s``."""
 RIDGE_N = 0.05
@@ -74,7 +73,7 @@ class LoadObserver:
         self._a_t = np.array(geometry.tendon_jacobian_kappa()).T  # (2n, n n_t)
         self._stiffness = np.repeat(np.asarray(model.bending_stiffness_Nm_per_rad, dtype=float), 2)
         self._buoyancy = 1.0 - WATER_DENSITY_KG_M3 / model.payload_density_kg_m3
-        self._points = self._weight_points(np.asarray(model.segment_wet_weight_N, dtype=float))
+        self._weights = np.asarray(model.segment_wet_weight_N, dtype=float)
         self.gravity = np.array([0.0, 0.0, -1.0])
         self.estimate = LoadEstimate(disturbance_Nm=np.zeros(2 * n))
         self.feedforward_weight_N = 0.0
@@ -83,32 +82,13 @@ class LoadObserver:
         self._since_s: float | None = None
         self._since_kg = 0.0
 
-    def _weight_points(self, weights_N: np.ndarray) -> list[tuple[int, float, ArmGeometry, float]]:
-        """(segment, fraction, the arm cut at that point, weight there) per lumped weight point."""
-        g, out = self.geometry, []
-        lengths = np.asarray(g.segment_lengths_m, dtype=float)
-        for i in range(self._n):
-            for f in WEIGHT_POINTS:
-                cut = ArmGeometry(n_segments=i + 1, segment_lengths_m=np.append(lengths[:i], f * lengths[i]),
-                                  tendons_per_segment=g.tendons_per_segment, tendon_angles_rad=g.tendon_angles_rad,
-                                  tendon_radius_m=g.tendon_radius_m)
-                out.append((i, f, cut, float(weights_N[i]) / len(WEIGHT_POINTS)))
-        return out
-
     def reset(self) -> None:
         """Forget the filters (after a zero or a restart); the payload state is kept."""
         self._fast = self._slow = None
 
     def weight_forces(self, k: np.ndarray) -> np.ndarray:
         """The nominal generalised force of the segments' wet weight at ``k`` (n, 2), flattened (2n,)."""
-        q = np.zeros(2 * self._n)
-        for i, f, cut, w in self._points:
-            k_cut = k[: i + 1].copy()
-            k_cut[i] *= f
-            _, jac = cut.tip_position_and_jacobian_kappa(k_cut)
-            jac[:, 2 * i: 2 * i + 2] *= f
-            q[: 2 * i + 2] += jac.T @ (w * self.gravity)
-        return q
+        return self.geometry.weight_forces_kappa(k, self.gravity, self._weights, MASS_POINTS).reshape(-1)
 
     def residual(self, k: np.ndarray, tensions_N: np.ndarray) -> np.ndarray:
         """The unfiltered statics residual ``K_nom k + A^T tau - Q_w(k)`` (2n,)."""

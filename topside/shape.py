@@ -3,7 +3,7 @@
 Statics (PCC, curvature vectors ``k`` (n, 2)): ``K_i k_i = Q_g,i(k) + Q_t,i``, with ``Q_t = -A^T tau`` the
 tendons' generalised force (measured tensions, ``A = dl/dk`` with the proximal routing of the model) and
 ``Q_g = w G(k)`` the wet weight's, by virtual work on ``MASS_POINTS`` points per segment at ``(j + 1/2) / m``
-of its arc (``G`` for a unit weight per segment along the measured gravity direction, central differences).
+of its arc (``G`` for a unit weight per segment along the measured gravity direction).
 :func:`sag` solves it for the arm's own weight; :func:`gravity_forces` is ``G``.
 
 Rod estimate (:class:`ShapeEstimator`). One IMU per segment tip measures the rotation of the segment, the
@@ -26,14 +26,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pcc.arcs import arc_coefficients, arc_coefficients_scalar
+from pcc.arcs import arc_coefficients_scalar
 from pcc.geometry import ArmGeometry
 
 MASS_POINTS = 4
 """Lumped weight points per segment, at (j + 1/2) / MASS_POINTS of its arc."""
 BACKBONE_POINTS = 2
 """Backbone points per segment in the estimate (its middle and its tip), after the base."""
-_FD_STEP_RAD = 1e-5
 COVARIANCE_EVERY = 10
 """The tip covariance is recomputed every this many updates (it follows the slow posture, not the noise)."""
 
@@ -56,40 +55,12 @@ class ArmModel:
                    config.geometry.proximal_routing_radius_m, tuple(s.zero_friction_Nm))
 
 
-def mass_points(geometry: ArmGeometry, k: np.ndarray) -> np.ndarray:
-    """Positions (n, MASS_POINTS, 3) of the weight points along the PCC arm at curvature vectors ``k``."""
-    frames = geometry.frames_kappa(k)
-    f = (np.arange(MASS_POINTS) + 0.5) / MASS_POINTS
-    kx, ky = f[None, :] * k[:, :1], f[None, :] * k[:, 1:]
-    a, b, _, _, _ = arc_coefficients((kx * kx + ky * ky).reshape(-1))
-    a, b = a.reshape(kx.shape), b.reshape(kx.shape)
-    length = f[None, :] * geometry.segment_lengths_m[:, None]
-    local = np.stack([length * b * kx, length * b * ky, length * a], axis=2)
-    return frames[:-1, None, :3, 3] + np.einsum("nij,npj->npi", frames[:-1, :3, :3], local)
-
-
 def gravity_forces(geometry: ArmGeometry, k: np.ndarray, gravity_base: np.ndarray,
                    weights_N: np.ndarray, payload_N: float = 0.0) -> np.ndarray:
-    """Generalised force (n, 2) of the weights (``weights_N`` per segment, ``payload_N`` at the tip) along
-    the unit ``gravity_base``: ``-dV/dk`` by central differences. Example: a straight arm under
-    ``(0, 0, -1)`` -> zeros."""
-    g = np.asarray(gravity_base, dtype=float)
-    w = np.asarray(weights_N, dtype=float) / MASS_POINTS
-    k = np.asarray(k, dtype=float)
-
-    def potential(kk: np.ndarray) -> float:
-        v = -float(np.sum(w[:, None] * (mass_points(geometry, kk) @ g)))
-        if payload_N:
-            v -= payload_N * float(geometry.tip_kappa(kk)[:3, 3] @ g)
-        return v
-
-    out = np.empty_like(k)
-    for idx in np.ndindex(k.shape):
-        kp, km = k.copy(), k.copy()
-        kp[idx] += _FD_STEP_RAD
-        km[idx] -= _FD_STEP_RAD
-        out[idx] = -(potential(kp) - potential(km)) / (2.0 * _FD_STEP_RAD)
-    return out
+    """Generalised force (n, 2) of the weights (``weights_N`` per segment on ``MASS_POINTS`` points,
+    ``payload_N`` at the tip) along the unit ``gravity_base``: ``-dV/dk`` by virtual work
+    (``ArmGeometry.weight_forces_kappa``). Example: a straight arm under ``(0, 0, -1)`` -> zeros."""
+    return geometry.weight_forces_kappa(k, gravity_base, weights_N, MASS_POINTS, payload_N)
 
 
 def tendon_forces(geometry: ArmGeometry, tensions_N: np.ndarray) -> np.ndarray:
@@ -268,5 +239,5 @@ class ShapeEstimator:
                 "backbone_xyz_m": self.backbone_xyz_m.reshape(-1).tolist()}
 
 
-__all__ = ["BACKBONE_POINTS", "MASS_POINTS", "ArmModel", "Sag", "ShapeEstimator", "gravity_forces", "mass_points",
+__all__ = ["BACKBONE_POINTS", "MASS_POINTS", "ArmModel", "Sag", "ShapeEstimator", "gravity_forces",
            "sag", "tendon_forces"]

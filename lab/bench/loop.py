@@ -24,6 +24,7 @@ import json
 import math
 import os
 import re
+import signal
 import subprocess
 import sys
 import tempfile
@@ -256,7 +257,9 @@ def stall_probe(duration_s: float, out_path: str, cpu: int | None = None, period
     wakes = 0
     start = time.monotonic()
     due = start
-    while due - start < duration_s:
+    stopped = []  # SIGTERM ends the watch early: the run it watched is over
+    signal.signal(signal.SIGTERM, lambda *_: stopped.append(True))
+    while due - start < duration_s and not stopped:
         due += period_s
         delay = due - time.monotonic()
         if delay > 0:
@@ -364,6 +367,8 @@ def e2e_figures(quick: bool = False, *, duration_s: float | None = None, rate_hz
                 tail = (tmpdir / "topside.out").read_text(errors="replace")[-2000:]
                 raise RuntimeError(f"topside run failed ({topside.returncode}): {tail}")
             summary = json.loads(stats.read_text())
+            for probe in probes:  # the window is over: each probe writes what it saw and ends
+                probe.terminate()
             for probe in probes:
                 probe.wait(30.0)
         finally:

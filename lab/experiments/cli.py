@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from lab.experiments import disturbance, plots, report
+from lab.experiments import disturbance, report
 from lab.experiments.progress import ProgressBar
 from lab.experiments.runner import EXPERIMENTS, JobSpec, default_jobs, recording_of, run_jobs
 from lab.experiments.runner_zenoh import format_status
@@ -152,6 +152,8 @@ def run(which: str, controller: str, *, plant: Plant, plant_name: str, trials: i
 
 
 def make_figures(results, runs: dict, out: Path, experiments) -> list[Path]:
+    from lab.experiments import plots  # matplotlib: only when figures are drawn, so `topside --help` stays quick
+
     figures = []
     for r in results:
         rec = recording_of(r)

@@ -36,12 +36,12 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic"
 ARM = "con1"
 TARGET_M = (0.2, 0.1, 0.9)
 NOT_ARMED = "Commands are disabled: tick"
-SCENE_HZ = 5.0
+SCENE_HZ = 2.0
 """The 3-D view's rate here (default 25 Hz): without a GPU, software WebGL at 25 Hz makes each Playwright action
 take seconds on a 2-core machine (measured 1.8 s per click at 25 Hz, 0.3 s at 1 Hz)."""
-VIEWPORT = {"width": 1100, "height": 700} if os.environ.get("UPDATE_SCREENSHOT") else {"width": 720, "height": 460}
-"""The README's screenshot at its size; a test run at about half the pixels (software WebGL draws every pixel on
-the CPU: measured 43-54 s for this test alone at 1100 x 700)."""
+VIEWPORT = {"width": 1100, "height": 700} if os.environ.get("UPDATE_SCREENSHOT") else {"width": 600, "height": 400}
+"""The README's screenshot at its size; a test run at a third of the pixels (software WebGL draws every pixel on
+the CPU: measured 43-54 s for this test alone at 1100 x 700 and 5 Hz, 23 s at 600 x 400 and 2 Hz)."""
 STEP_S = 45.0
 """Deadline of each step on this slow, shared machine (the steps take a few seconds each)."""
 

@@ -30,13 +30,19 @@ def test_scalar_generalised_forces_match_the_numpy_path():
 def _reference_quaternions(imu, tip_rotations, time_s, noise):
     drift = rotation_from_rpy_deg(0.0, 0.0, math.degrees(imu.drift_rad_s * time_s))
     rot = (drift @ imu.base_to_world) @ tip_rotations @ imu.mount
+    # each sensor's heading error A sin(heading + phase), about world z, heading that of its x axis
+    heading = np.arctan2(rot[:, 1, 0], rot[:, 0, 0])
+    error = imu.distortion_rad * np.sin(heading + imu.distortion_phase_rad)
+    rot = np.array([rotation_from_rpy_deg(0.0, 0.0, math.degrees(e)) for e in error]) @ rot
     rot = rotation_from_vector(noise) @ rot
     quat = rotation_to_quaternion(rot)
     return np.round(quat / QUATERNION_LSB) * QUATERNION_LSB
 
 
 def test_scalar_imu_quaternions_match_the_numpy_formulation():
-    twin = Twin(Plant.from_dict({"seed": 5, "imu": {"noise_deg": 2.0, "heading_drift_deg_per_min": 30.0}}))
+    twin = Twin(Plant.from_dict({"seed": 5, "imu": {"noise_deg": 2.0, "heading_drift_deg_per_min": 30.0,
+                                                    "heading_distortion_deg": 3.0,
+                                                    "heading_distortion_phase_deg": 40.0}}))
     twin.mechanics.k[:] = [[0.3, -0.2], [0.0, 0.9], [-1.2, 0.4]]
     tips = twin.frames()[1:, :3, :3]
     mismatched = 0

@@ -134,7 +134,9 @@ def test_imu_noise_and_quantisation_match_the_file():
 
 
 def test_heading_drift_rotates_about_world_z():
-    plant = Plant.from_dict({"imu": {"noise_deg": 0.0, "heading_drift_deg_per_min": 6.0}})
+    # the drift alone (the heading distortion, a function of each sensor's heading, would add to it)
+    plant = Plant.from_dict({"imu": {"noise_deg": 0.0, "heading_drift_deg_per_min": 6.0,
+                                     "heading_distortion_deg": 0.0}})
     twin = Twin(plant)
     r0 = twin.imu.true_orientations(twin.frames()[1:, :3, :3], 0.0)
     r1 = twin.imu.true_orientations(twin.frames()[1:, :3, :3], 60.0)

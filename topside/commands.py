@@ -56,6 +56,17 @@ class Goal:
     setpoint_id: int = 0
     relaxing: bool = field(default=False)
     """An operator ``relax`` is paying the tendons out."""
+    _tip_of_q: tuple = field(default=(None, None), repr=False, compare=False)
+
+    def tip_d(self, geometry) -> np.ndarray:
+        """The tip the arm is sent to: the task target, or the tip of ``q`` (computed once per goal)."""
+        if self.tip is not None:
+            return self.tip
+        q, tip = self._tip_of_q
+        if q is None or not np.array_equal(q, self.q):
+            tip = geometry.tip(self.q)[:3, 3]
+            self._tip_of_q = (self.q.copy(), tip)
+        return tip
 
 
 class CommandHandler:

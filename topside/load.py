@@ -118,8 +118,9 @@ class LoadObserver:
         e.disturbance_Nm = self._slow - w_slow * s
         # The direction: the weight along gravity plus a ridge fit of what is left, so that friction in the
         # directions the tip Jacobian barely sees does not swing it.
-        ridge = RIDGE_N * float(np.linalg.norm(jac, 2)) ** 2
-        force = w_slow * self.gravity + np.linalg.solve(jac @ jac.T + ridge * np.eye(3), jac @ e.disturbance_Nm)
+        normal = jac @ jac.T
+        ridge = RIDGE_N * float(np.linalg.eigvalsh(normal)[-1])  # the largest squared singular value of J_tip
+        force = w_slow * self.gravity + np.linalg.solve(normal + ridge * np.eye(3), jac @ e.disturbance_Nm)
         norm = float(np.linalg.norm(force))
         e.direction = force / norm if norm > 1e-9 else np.zeros(3)
         self._events(now_s)

@@ -337,7 +337,7 @@ class TopsideNode:
         key = keys.state(self.arm_id)
         if not self.publisher.transport.has_subscribers(key):
             return  # nobody listens (a lockstep run); over Zenoh, always sent
-        tip_d = goal.tip if goal.tip is not None else self.geometry.tip(goal.q)[:3, 3]
+        tip_d = goal.tip_d(self.geometry)
         faults = [f"{k}: {v}"[:1000] for k, v in self.safety.causes.items()]
         self.publisher.send(key, ArmState(
             mode=self.safety.mode, controller=self.controller.name,

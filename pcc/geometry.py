@@ -141,6 +141,23 @@ def _segment_partials(kx: float, ky: float, length: float, s: float, a: float, b
     )
 
 
+def _chain_scalar(kx_seq: list[float], ky_seq: list[float], lengths: list[float]) -> tuple[list, list, list]:
+    """The chain in plain floats, per segment: ``(kx, ky, L, s, a, b, a_s, b_s)`` (``s = |k|^2`` and its arc
+    coefficients), the base-frame rotation before it (9 row-major floats, ``R_0^{i}``), and the origin and
+    rotation after it (12 floats, ``p_0^{i+1}`` then ``R_0^{i+1}``)."""
+    rot = _IDENTITY9
+    px = py = pz = 0.0
+    coeffs, rots, ends = [], [], []
+    for kx, ky, length in zip(kx_seq, ky_seq, lengths, strict=True):
+        s = kx * kx + ky * ky
+        a, b, a_s, b_s, _ = arc_coefficients_scalar(s)
+        coeffs.append((kx, ky, length, s, a, b, a_s, b_s))
+        rots.append(rot)
+        rot, (px, py, pz) = _through_segment(rot, (px, py, pz), kx, ky, length, a, b)
+        ends.append((px, py, pz, *rot))
+    return coeffs, rots, ends
+
+
 def _weight_forces_scalar(kx_seq: list[float], ky_seq: list[float], lengths: list[float],
                           gravity: tuple[float, float, float], weights: list[float], points: int,
                           payload: float) -> list[float]:
@@ -152,15 +169,12 @@ def _weight_forces_scalar(kx_seq: list[float], ky_seq: list[float], lengths: lis
     n = len(kx_seq)
     gx, gy, gz = gravity
     fractions = [(j + 0.5) / points for j in range(points)]
-    rot, px, py, pz = _IDENTITY9, 0.0, 0.0, 0.0
-    rots, origins, coeffs, sums = [], [], [], []
+    coeffs, rots, ends = _chain_scalar(kx_seq, ky_seq, lengths)
+    sums = []
     for i in range(n):
-        kx, ky, length = kx_seq[i], ky_seq[i], lengths[i]
-        s = kx * kx + ky * ky
-        a, b, a_s, b_s, _ = arc_coefficients_scalar(s)
-        coeffs.append((kx, ky, length, s, a, b, a_s, b_s))
-        rots.append(rot)
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
+        kx, ky, length, s, _, _, _, _ = coeffs[i]
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rots[i]
+        px, py, pz = ends[i - 1][:3] if i else (0.0, 0.0, 0.0)
         w = weights[i] / points
         sx = sy = sz = 0.0  # weight times position of the points on this segment, base frame
         along = []
@@ -172,8 +186,7 @@ def _weight_forces_scalar(kx_seq: list[float], ky_seq: list[float], lengths: lis
             sy += w * (py + r10 * tx + r11 * ty + r12 * tz)
             sz += w * (pz + r20 * tx + r21 * ty + r22 * tz)
         sums.append((sx, sy, sz, along))
-        rot, (px, py, pz) = _through_segment(rot, (px, py, pz), kx, ky, length, a, b)
-        origins.append((px, py, pz, rot))
+    px, py, pz = ends[-1][:3]
     out = [0.0] * (2 * n)
     total = payload
     mx, my, mz = payload * px, payload * py, payload * pz  # weight times position of what lies beyond
@@ -183,11 +196,10 @@ def _weight_forces_scalar(kx_seq: list[float], ky_seq: list[float], lengths: lis
         lx = p00 * gx + p10 * gy + p20 * gz  # gravity in the segment's base frame
         ly = p01 * gx + p11 * gy + p21 * gz
         lz = p02 * gx + p12 * gy + p22 * gz
-        ox, oy, oz, q = origins[i]
+        ox, oy, oz, q00, q01, q02, q10, q11, q12, q20, q21, q22 = ends[i]
         dx, dy, dz = mx - total * ox, my - total * oy, mz - total * oz
-        v = _segment_partials(kx, ky, total * length, s, a, b, a_s, b_s,
-                              q[0] * dx + q[3] * dy + q[6] * dz, q[1] * dx + q[4] * dy + q[7] * dz,
-                              q[2] * dx + q[5] * dy + q[8] * dz)
+        v = _segment_partials(kx, ky, total * length, s, a, b, a_s, b_s, q00 * dx + q10 * dy + q20 * dz,
+                              q01 * dx + q11 * dy + q21 * dz, q02 * dx + q12 * dy + q22 * dz)
         qx = lx * v[0] + ly * v[1] + lz * v[2]
         qy = lx * v[3] + ly * v[4] + lz * v[5]
         w = weights[i] / points
@@ -206,20 +218,8 @@ def _tip_and_jacobian_scalar(
 ) -> tuple[list[float], list[list[float]] | None]:
     """Tip position and ``dp/dk`` (3 rows of 2n) in plain floats; same maths as the numpy path."""
     n = len(kx_seq)
-    # base-frame rotation of the current frame, row-major, and origin
-    rot = _IDENTITY9
-    px = py = pz = 0.0
-    rots = []  # R_0^{i} before segment i, for the Jacobian
-    origins = []  # p_0^{i+1} and R_0^{i+1} after segment i
-    coeffs = []
-    for i in range(n):
-        kx, ky, length = kx_seq[i], ky_seq[i], lengths[i]
-        s = kx * kx + ky * ky
-        a, b, a_s, b_s, _ = arc_coefficients_scalar(s)
-        coeffs.append((kx, ky, length, s, a, b, a_s, b_s))
-        rots.append(rot)
-        rot, (px, py, pz) = _through_segment(rot, (px, py, pz), kx, ky, length, a, b)
-        origins.append((px, py, pz, *rot))
+    coeffs, rots, origins = _chain_scalar(kx_seq, ky_seq, lengths)
+    px, py, pz = origins[-1][:3]
     tip = [px, py, pz]
     if not with_jacobian:
         return tip, None
@@ -246,14 +246,8 @@ def _tip_and_jacobian_scalar(
 
 def _frames_scalar(kx_seq: list[float], ky_seq: list[float], lengths: list[float]) -> np.ndarray:
     """Plain-float ``frames_kappa``: the chain ``T_0^i`` as an ``(n+1, 4, 4)`` array."""
-    rot = _IDENTITY9
-    px = py = pz = 0.0
     rows = [[1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]]
-    for kx, ky, length in zip(kx_seq, ky_seq, lengths, strict=True):
-        s = kx * kx + ky * ky
-        a, b, _, _, _ = arc_coefficients_scalar(s)
-        rot, (px, py, pz) = _through_segment(rot, (px, py, pz), kx, ky, length, a, b)
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
+    for px, py, pz, r00, r01, r02, r10, r11, r12, r20, r21, r22 in _chain_scalar(kx_seq, ky_seq, lengths)[2]:
         rows.append([r00, r01, r02, px, r10, r11, r12, py, r20, r21, r22, pz, 0.0, 0.0, 0.0, 1.0])
     return np.array(rows).reshape(-1, 4, 4)
 

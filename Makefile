@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-all lint bench soak clean venv
+.PHONY: demo test test-long test-all lint bench soak clean venv
 
 venv: $(STAMP)
 
@@ -17,13 +17,18 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/topside demo
 
-# The whole suite: spread over the cores (pytest-xdist; each test starts its own processes on free ports),
-# then the tests that judge timing on a quiet machine (marker solo), alone.
+# The suite: spread over the cores (pytest-xdist; each test starts its own processes on free ports), then
+# the tests that judge timing on a quiet machine (marker solo), alone. The long system tests (marker long:
+# the seeded soak of the split system) are `make test-long`, which CI runs after this.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n auto -m "not solo"
-	$(BIN)/python -m pytest -q -m solo
+	$(BIN)/python -m pytest -q -n auto -m "not solo and not long"
+	$(BIN)/python -m pytest -q -m "solo and not long"
 
-# The same suite one test at a time (for a machine where parallel runs disturb the timing-sensitive system tests).
+test-long: $(STAMP)
+	$(BIN)/python -m pytest -q -m long
+
+# Every test, the long ones too, one at a time (for a machine where parallel runs disturb the timing-sensitive
+# system tests).
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -q
 

@@ -8,8 +8,29 @@ from collections.abc import Callable
 import pytest
 
 from lab.launch import free_port
+from lab.yardstick import yardstick_s
 
 __all__ = ["free_port", "wait_for"]
+
+_YARDSTICK_MS: list[float] = []
+
+
+def _is_controller(config: pytest.Config) -> bool:
+    return not hasattr(config, "workerinput")  # an xdist worker has it; the process that reports does not
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    if _is_controller(session.config):
+        _YARDSTICK_MS.append(yardstick_s() * 1e3)
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus: int, config: pytest.Config) -> None:
+    """The machine's speed beside the suite's time (these machines vary ~3x from day to day): the best of 3
+    bare loops of 10^6 additions, before and after the run."""
+    if _is_controller(config) and _YARDSTICK_MS:
+        after_ms = yardstick_s() * 1e3
+        terminalreporter.write_line(f"yardstick (10^6 additions): {_YARDSTICK_MS[0]:.0f} ms before the run, "
+                                    f"{after_ms:.0f} ms after")
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

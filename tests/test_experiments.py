@@ -62,7 +62,12 @@ def test_short_task_run_covers_both_controllers(tmp_path):
 
 
 @pytest.mark.slow
-def test_short_disturbance_run_reports_the_locked_sag_the_oracle_and_the_slip_quantum(tmp_path):
+def test_short_disturbance_run_reports_the_locked_sag_the_oracle_and_the_slip_quantum(tmp_path, monkeypatch):
+    # The baselines' holds shortened (they run in this process, jobs=1): what is asserted below holds after
+    # 8-10 s of settling (measured: oracle 6.0 deg against the locked arm's 12.0 deg); the experiment's own
+    # 20 and 25 s are for its figures.
+    monkeypatch.setattr(disturbance, "LOCKED_SETTLE_S", 8.0)
+    monkeypatch.setattr(disturbance, "ORACLE_HOLD_S", 10.0)
     out = tmp_path / "dist"
     run("disturbance", "improved", plant=Plant(), plant_name="default", trials=1, dwell_s=18.0, seed=0, out=out,
         jobs=1, progress=False)

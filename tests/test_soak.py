@@ -16,6 +16,8 @@ KINDS = ["subsea_kill", "imu_nack", "servo_overload", "loadcell_disconnect", "ho
          "tendon_break", "topside_restart"]
 
 
+# long: 40 s of real processes; make test-long (and CI after make test) runs it.
+@pytest.mark.long
 @pytest.mark.timeout(300)
 def test_short_soak_holds_every_invariant(tmp_path):
     soak = Soak(minutes=3.0, seed=7, out=tmp_path, arm_id="soaktest", max_faults=len(KINDS), kinds=KINDS)

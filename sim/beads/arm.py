@@ -199,7 +199,7 @@ class BeadArm:
         self._qfrc[:] = self.chords.generalised_force(tension_N)
         force = self._link_force
         if self._drag is not None:
-            np.add(self._drag.forces(self._link_velocity, self._link_axis), self._link_weight, out=force)
+            self._drag.forces(self._link_velocity, self._link_axis, out=force, plus=self._link_weight)
         else:
             force[:] = self._link_weight
         data = self.data

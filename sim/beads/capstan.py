@@ -32,6 +32,7 @@ out 0.5 mm at the drive leaves ``T_arm`` 12 N and ``T_drive`` 6 N if the band al
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 __all__ = ["CapstanBand"]
 
@@ -58,16 +59,32 @@ class CapstanBand:
         """The node (n,), m, after the path lengths became ``path_m`` and the drive lengths ``drive_m`` with the
         node at ``node_m`` before: unchanged where the tendon sticks, else where ``T_arm / T_drive`` is at
         the band's bound. A slack tendon (``path_m <= drive_m``) has both tensions 0 wherever its node is."""
-        ka, kd = self.k_arm, self.k_drive
-        t_arm = ka * np.maximum(path_m - node_m, 0.0)
-        t_drive = kd * np.maximum(node_m - drive_m, 0.0)
-        # Node where T_arm = c T_drive: k_a (l_p - u) = c k_d (u - l_d).
-        pulled_in = t_arm > grip * t_drive  # the arm pulls the line in: T_arm = grip T_drive
-        reeled = t_drive > grip * t_arm  # the drive pulls the line out: T_arm = T_drive / grip
-        c = np.where(pulled_in, grip, 1.0 / grip)
-        moved = (ka * path_m + c * kd * drive_m) / (ka + c * kd)
-        return np.where(pulled_in | reeled, moved, node_m)
+        out = np.empty(self.k_arm.size)
+        _slide(_floats(node_m), _floats(path_m), _floats(drive_m), _floats(grip), self.k_arm, self.k_drive, out)
+        return out
 
     def tensions(self, node_m: np.ndarray, path_m: np.ndarray, drive_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(T_arm, T_drive)`` (n,), N, of the node ``node_m`` (pull only)."""
         return (self.k_arm * np.maximum(path_m - node_m, 0.0), self.k_drive * np.maximum(node_m - drive_m, 0.0))
+
+
+def _floats(values) -> np.ndarray:
+    return np.asarray(values, dtype=float)
+
+
+@njit(cache=True)
+def _slide(node_m, path_m, drive_m, grip, k_arm, k_drive, out):  # pragma: no cover - compiled
+    """The play operator's return map per tendon (``CapstanBand.slide``), into ``out``."""
+    for i in range(out.size):
+        ka, kd, c = k_arm[i], k_drive[i], grip[i]
+        t_arm = ka * max(path_m[i] - node_m[i], 0.0)
+        t_drive = kd * max(node_m[i] - drive_m[i], 0.0)
+        if t_arm > c * t_drive:  # the arm pulls the line in: T_arm = grip T_drive
+            pass
+        elif t_drive > c * t_arm:  # the drive pulls the line out: T_arm = T_drive / grip
+            c = 1.0 / c
+        else:  # it sticks
+            out[i] = node_m[i]
+            continue
+        # The node where T_arm = c T_drive: k_a (l_p - u) = c k_d (u - l_d).
+        out[i] = (ka * path_m[i] + c * kd * drive_m[i]) / (ka + c * kd)

@@ -19,10 +19,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 __all__ = ["MorisonDrag"]
-
-_add = np.add.reduce  # the ufunc's own reduce: np.sum and np.einsum cost more in their Python wrappers
 
 
 class MorisonDrag:
@@ -33,16 +32,28 @@ class MorisonDrag:
         length = np.asarray(length_m, dtype=float)
         self.transverse = 0.5 * water_density_kg_m3 * transverse_coefficient * width_m * length  # N s^2/m^2
         self.axial = 0.5 * water_density_kg_m3 * axial_coefficient * math.pi * width_m * length
+        self._zero = np.zeros((length.size, 3))
 
-    def forces(self, velocity: np.ndarray, axis: np.ndarray) -> np.ndarray:
-        """Drag forces (n, 3) for link-centre velocities (n, 3) m/s and unit link axes (n, 3).
+    def forces(self, velocity: np.ndarray, axis: np.ndarray, out: np.ndarray | None = None,
+               plus: np.ndarray | None = None) -> np.ndarray:
+        """Drag forces (n, 3) for link-centre velocities (n, 3) m/s and unit link axes (n, 3), into ``out`` if
+        given, plus ``plus`` (n, 3) if given (the links' other forces, e.g. their wet weight).
 
         With ``a = v . e`` and ``|v_n| = sqrt(|v|^2 - a^2)``: ``F = -c_n |v_n| v + (c_n |v_n| - c_a |a|) a e``,
-        the two terms above in fewer array operations."""
-        along = _add(velocity * axis, 1)
-        normal_sq = _add(velocity * velocity, 1)
-        normal_sq -= along * along
-        across = np.sqrt(np.maximum(normal_sq, 0.0, out=normal_sq), out=normal_sq)
-        across *= self.transverse
-        axial = (across - self.axial * np.abs(along)) * along
-        return axial[:, None] * axis - across[:, None] * velocity
+        the two terms above in one."""
+        out = np.empty((self.transverse.size, 3)) if out is None else out
+        _morison(velocity, axis, self.transverse, self.axial, self._zero if plus is None else plus, out)
+        return out
+
+
+@njit(cache=True)
+def _morison(velocity, axis, transverse, axial, plus, out):  # pragma: no cover - compiled
+    for i in range(out.shape[0]):
+        v0, v1, v2 = velocity[i, 0], velocity[i, 1], velocity[i, 2]
+        e0, e1, e2 = axis[i, 0], axis[i, 1], axis[i, 2]
+        along = v0 * e0 + v1 * e1 + v2 * e2
+        across = transverse[i] * math.sqrt(max(v0 * v0 + v1 * v1 + v2 * v2 - along * along, 0.0))
+        a = (across - axial[i] * abs(along)) * along
+        out[i, 0] = plus[i, 0] + a * e0 - across * v0
+        out[i, 1] = plus[i, 1] + a * e1 - across * v1
+        out[i, 2] = plus[i, 2] + a * e2 - across * v2

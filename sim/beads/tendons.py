@@ -1,4 +1,4 @@
-"""Tendons through one site per link, computed in numpy: the geometry of MuJoCo's spatial tendons through the
+"""Tendons through one site per link, computed here: the geometry of MuJoCo's spatial tendons through the
 same sites (the path is the chain of straight chords between consecutive sites; MuJoCo XML reference,
 tendon/spatial), without MuJoCo computing a Jacobian for every site of every tendon at every step, which
 was most of the step's cost.
@@ -10,7 +10,8 @@ the other angle 0). In the parent's frame the chord is ``d = h e_z + R a - b``: 
 derivatives in ``alpha`` and ``beta`` depend on those two angles alone. A tendon's length is the sum of its
 chords, ``l_t = sum |d|``, and a tension ``T_t`` puts ``-T_t dl_t/dq`` on the hinges (virtual work): the
 generalised force MuJoCo's own tendon puts there through ``ten_J^T``. No world-frame site position, cross
-product or per-site Jacobian is needed, and every array is one flat entry per chord.
+product or per-site Jacobian is needed, and every array is one flat entry per chord. The loops over the chords
+run compiled (numba), a few microseconds per step.
 
 ``SiteTendons`` works from the world-frame site positions MuJoCo's kinematics gives: the turning of each
 path between consecutive chords (the wrap, for the capstan friction ``sim.beads.capstan``) and the
@@ -25,15 +26,15 @@ has ``d = (0, 0, 0.02)``, length 0.02 m and ``d|d|/dbeta = -0.025`` m/rad: bendi
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
+from numba import njit
 
 from sim.beads.mjcf import TendonPath
 
 __all__ = ["ChordTendons", "SiteTendons"]
-
-# The ufunc's own reduce: np.sum and np.einsum cost more in their Python wrappers than in the sums here.
-_add = np.add.reduce
 
 
 class ChordTendons:
@@ -63,9 +64,7 @@ class ChordTendons:
             else:
                 raise ValueError(f"link{k}: hinges {axes} are not x, y or x then y")
         child_site, parent_site, height, angle, tendon = [], [], [], [], []
-        starts = []
         for t, path in enumerate(paths):
-            starts.append(len(tendon))
             for (parent, b), (child, a) in zip(path.sites[:-1], path.sites[1:], strict=True):
                 if child != parent + 1:
                     raise ValueError(f"tendon {t}: a chord from link {parent} to link {child} skips a link")
@@ -75,54 +74,31 @@ class ChordTendons:
                 angle.append(hinge_of_link[child])
                 tendon.append(t)
         self.n = len(paths)
-        a = np.array(child_site, dtype=float).T  # (3, N) child site, child frame
-        b = np.array(parent_site, dtype=float).T  # (3, N) parent site, parent frame
-        alpha, beta = np.array(angle, dtype=int).T
-        # Per chord from a table (-sin, cos, sin) of the joint angles: -sin a, cos a, sin a, cos b, sin b.
-        width = model.nq + 1
-        self._table = np.zeros((3, width))
-        self._table[1, -1] = 1.0  # the constant zero angle
-        self._trig_index = np.stack([alpha, width + alpha, 2 * width + alpha, width + beta, 2 * width + beta])
-        self._ax_az = np.stack([a[0], a[2]])
-        self._az_max = np.stack([a[2], -a[0]])
-        self._ay = a[1].copy()
-        self._bx = b[0].copy()
-        self._by_mhz = np.stack([b[1], b[2] - np.array(height)])
-        self._angle_flat = np.concatenate([alpha, beta])
-        self._tendon = np.array(tendon, dtype=int)
+        self._a = np.array(child_site, dtype=float).T.copy()  # (3, N) child site, child frame
+        self._b = np.array(parent_site, dtype=float).T.copy()  # (3, N) parent site, parent frame
+        self._height = np.array(height, dtype=float)
+        self._alpha, self._beta = np.array(angle, dtype=np.int64).T.copy()  # slot nq: a constant zero angle
+        self._angle_flat = np.concatenate([self._alpha, self._beta])
+        self._tendon = np.array(tendon, dtype=np.int64)
         self._tendon2 = np.concatenate([self._tendon, self._tendon])
-        self._starts = np.array(starts, dtype=int)
         self._nq = model.nq
+        self._angles = np.zeros(model.nq + 1)
+        self._force = np.zeros(model.nq + 1)
         self.length_m = np.zeros(self.n)
-        n_chords = len(tendon)
-        self._d = np.empty((3, n_chords))
-        self._dl = np.empty((2, n_chords))  # d|d|/d(alpha, beta) per chord
+        self._dl = np.empty((2, len(tendon)))  # d|d|/d(alpha, beta) per chord
 
     def update(self, qpos: np.ndarray) -> None:
         """Chord lengths, tendon lengths and the chords' derivatives at the joint angles ``qpos`` (nq,), rad."""
-        table = self._table
-        np.cos(qpos, out=table[1, :-1])
-        np.sin(qpos, out=table[2, :-1])
-        np.negative(table[2], out=table[0])
-        trig = table.ravel()[self._trig_index]
-        cb, sb = trig[3], trig[4]
-        w = self._ax_az * cb + self._az_max * sb  # (w0, w2) of w = Ry(beta) a; w1 = a_y
-        v = self._ay * trig[1:3] + w[1] * trig[0:2]  # (v1, v2) of v = Rx(alpha) w; v0 = w0
-        d = self._d  # d = h e_z + R a - b
-        np.subtract(w[0], self._bx, out=d[0])
-        np.subtract(v, self._by_mhz, out=d[1:])
-        size = np.sqrt(_add(d * d, 0))
-        self.length_m = np.add.reduceat(size, self._starts)
-        # dv/dalpha = (0, -v2, v1); dv/dbeta = Rx(alpha) (w2, 0, -w0) = (w2, w0 sin a, -w0 cos a).
-        dl = self._dl
-        np.subtract(d[2] * v[0], d[1] * v[1], out=dl[0])
-        np.subtract(d[0] * w[1], _add(d[1:] * trig[0:2], 0) * w[0], out=dl[1])
-        dl /= size
+        angles = self._angles
+        angles[:-1] = qpos
+        _chords(angles, self._a, self._b, self._height, self._alpha, self._beta, self._tendon, self.length_m,
+                self._dl)
 
     def generalised_force(self, tension_N: np.ndarray) -> np.ndarray:
         """``-sum_t T_t dl_t/dq`` (nq,) at the last ``update``, N m."""
-        weights = self._dl.ravel() * tension_N[self._tendon2]
-        return -np.bincount(self._angle_flat, weights=weights, minlength=self._nq + 1)[:-1]
+        out = self._force
+        _chord_force(self._dl, np.asarray(tension_N, dtype=float), self._alpha, self._beta, self._tendon, out)
+        return out[:-1].copy()
 
     def jacobian(self) -> np.ndarray:
         """``dl/dq`` (n, nq) at the last ``update``."""
@@ -148,48 +124,90 @@ class SiteTendons:
         first = np.concatenate([[0], np.cumsum(counts)[:-1]])
         tendon = np.repeat(np.arange(self.n), counts)
         # chord k joins flat sites k and k+1; it belongs to a tendon unless k+1 starts the next one
-        self._chord_weight = np.zeros((self.n, flat.size - 1))
-        turn_weight = np.zeros((self.n, flat.size - 2))
+        self._tendon_of_chord = np.full(flat.size - 1, -1, dtype=np.int64)  # -1: between two tendons
+        self._turns = np.zeros(flat.size - 2, dtype=np.bool_)  # turn k between chords k and k+1, at site k+1
         for t in range(self.n):
             chords = np.arange(first[t], first[t] + counts[t] - 1)
-            self._chord_weight[t, chords] = 1.0
-            turn_weight[t, chords[:-1]] = 2.0  # turn k between chords k and k+1, at site k+1
-        self._turn_weight = turn_weight
+            self._tendon_of_chord[chords] = t
+            self._turns[chords[:-1]] = True
         self._site_tendon = tendon
         self._site_body = model.site_bodyid[flat]
         self._first, self._last = first, first + counts - 1
-        self.pos = np.zeros((3, flat.size))
+        self.pos = np.zeros((flat.size, 3))
         self.length_m = np.zeros(self.n)
-        self._unit = np.zeros((3, flat.size - 1))
+        self._unit = np.zeros((flat.size - 1, 3))
+        self._wrap = np.zeros(self.n)
 
     def update(self, site_xpos: np.ndarray) -> None:
-        """Chords, lengths and unit chords from the site positions ``(nsite, 3)`` of fresh kinematics."""
-        pos = self.pos = site_xpos.T[:, self._ids]
-        chord = pos[:, 1:] - pos[:, :-1]
-        size = np.sqrt(_add(chord * chord, 0))
-        self.length_m = self._chord_weight @ size
-        np.divide(chord, size, out=self._unit)
+        """Chords, lengths, unit chords and wraps from the site positions ``(nsite, 3)`` of fresh kinematics."""
+        _site_paths(site_xpos, self._ids, self._tendon_of_chord, self._turns, self.pos, self.length_m,
+                    self._unit, self._wrap)
 
     def wrap_rad(self) -> np.ndarray:
-        """Turning of each tendon's path at its intermediate sites (n,), rad: between unit chords ``u``, ``v``
-        the angle ``2 arcsin(|v - u| / 2)``."""
-        unit = self._unit
-        turn = unit[:, 1:] - unit[:, :-1]
-        half = np.sqrt(_add(turn * turn, 0))
-        half *= 0.5
-        return self._turn_weight @ np.arcsin(np.minimum(half, 1.0, out=half), out=half)
+        """Turning of each tendon's path at its intermediate sites (n,), rad, at the last ``update``: between
+        unit chords ``u``, ``v`` the angle ``2 arcsin(|v - u| / 2)``."""
+        return self._wrap.copy()
 
     def jacobian(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
         """``dl/dq`` (n, nv) of the pose in ``data`` (``mj_kinematics`` and ``update`` done); hinge-only
         chains whose body ids grow outwards."""
-        unit = self._unit.T * self._chord_weight.sum(axis=0)[:, None]  # the chords between tendons: 0
+        unit = self._unit * (self._tendon_of_chord >= 0)[:, None]  # the chords between tendons: 0
         ext = np.zeros((unit.shape[0] + 2, 3))
         ext[1:-1] = unit
         g = ext[1:] - ext[:-1]  # force on each site per unit tension
-        pos = self.pos.T
+        pos = self.pos
         moment = np.cross(pos, g)
         per_body = np.zeros((self.n, model.nbody, 6))
         np.add.at(per_body, (self._site_tendon, self._site_body), np.concatenate([g, moment], axis=1))
         distal = np.cumsum(per_body[:, ::-1], axis=1)[:, ::-1][:, model.jnt_bodyid]  # (n, nv, 6)
         lever = distal[..., 3:] - np.cross(data.xanchor[None], distal[..., :3])
         return -np.einsum("jk,tjk->tj", data.xaxis, lever)
+
+
+# -- the per-step loops, compiled (numba; cached next to this file after the first call) -------------------
+@njit(cache=True)
+def _chords(angles, a, b, height, alpha, beta, tendon, length_m, dl):  # pragma: no cover - compiled
+    """Per chord ``i``: ``d = h e_z + Rx(alpha) Ry(beta) a - b`` with the angles ``angles[alpha[i]]``,
+    ``angles[beta[i]]``; its length summed into ``length_m[tendon[i]]``; ``d|d|/d(alpha, beta)`` into ``dl``."""
+    length_m[:] = 0.0
+    for i in range(alpha.size):
+        ca, sa = math.cos(angles[alpha[i]]), math.sin(angles[alpha[i]])
+        cb, sb = math.cos(angles[beta[i]]), math.sin(angles[beta[i]])
+        ax, ay, az = a[0, i], a[1, i], a[2, i]
+        w0, w2 = ax * cb + az * sb, az * cb - ax * sb  # w = Ry(beta) a, w1 = a_y
+        v1, v2 = ay * ca - w2 * sa, ay * sa + w2 * ca  # v = Rx(alpha) w, v0 = w0
+        d0, d1, d2 = w0 - b[0, i], v1 - b[1, i], v2 + height[i] - b[2, i]
+        size = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        length_m[tendon[i]] += size
+        # dv/dalpha = (0, -v2, v1); dv/dbeta = Rx(alpha) (w2, 0, -w0) = (w2, w0 sin a, -w0 cos a).
+        dl[0, i] = (d2 * v1 - d1 * v2) / size
+        dl[1, i] = (d0 * w2 - (d2 * ca - d1 * sa) * w0) / size
+
+
+@njit(cache=True)
+def _chord_force(dl, tension_N, alpha, beta, tendon, out):  # pragma: no cover - compiled
+    """``out[j] = -sum_i T_{tendon[i]} dl[., i]`` over the chords on angle ``j`` (the last slot: the zero angle)."""
+    out[:] = 0.0
+    for i in range(alpha.size):
+        t = tension_N[tendon[i]]
+        out[alpha[i]] -= dl[0, i] * t
+        out[beta[i]] -= dl[1, i] * t
+
+
+@njit(cache=True)
+def _site_paths(site_xpos, ids, tendon_of_chord, turns, pos, length_m, unit, wrap):  # pragma: no cover - compiled
+    """The flat site list's positions, chords (unit, and their lengths summed per tendon) and the turning
+    ``2 arcsin(|u_{k+1} - u_k| / 2)`` at every site inside a tendon, summed per tendon."""
+    for k in range(ids.size):
+        pos[k, 0], pos[k, 1], pos[k, 2] = site_xpos[ids[k], 0], site_xpos[ids[k], 1], site_xpos[ids[k], 2]
+    length_m[:] = 0.0
+    wrap[:] = 0.0
+    for k in range(ids.size - 1):
+        c0, c1, c2 = pos[k + 1, 0] - pos[k, 0], pos[k + 1, 1] - pos[k, 1], pos[k + 1, 2] - pos[k, 2]
+        size = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+        unit[k, 0], unit[k, 1], unit[k, 2] = c0 / size, c1 / size, c2 / size
+        if tendon_of_chord[k] >= 0:
+            length_m[tendon_of_chord[k]] += size
+        if k > 0 and turns[k - 1]:
+            t0, t1, t2 = unit[k, 0] - unit[k - 1, 0], unit[k, 1] - unit[k - 1, 1], unit[k, 2] - unit[k - 1, 2]
+            wrap[tendon_of_chord[k]] += 2.0 * math.asin(min(0.5 * math.sqrt(t0 * t0 + t1 * t1 + t2 * t2), 1.0))

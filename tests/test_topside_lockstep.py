@@ -190,7 +190,7 @@ def test_after_a_tendon_repair_control_resumes_without_slackening_the_others(byp
         system.run_for(0.2)
         system.operator.send(keys.cmd_mode(system.arm_id), ModeCommand(mode="run", reason="tendon repaired"))
         start = len(system.trace.t_s)
-        system.run_for(6.0)
+        system.run_for(8.0)  # back within 1.5 deg of every variable 7-8 s after (the integral at 1/s)
         assert system.topside.safety.mode == "ACTIVE"
         slack = np.asarray(system.trace.tensions[start:]) < 0.05
         slack[:, 4] = False  # the repaired tendon itself is taken up by the tension rule

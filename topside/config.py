@@ -39,8 +39,10 @@ class ControlConfig:
     """Tension rule: reel-in per newton below ``tau_min`` per cycle."""
     kp: float = 0.6
     """Improved: proportional gain on the curvature error (tendon length per tendon length)."""
-    ki_per_s: float = 4.0
-    """Improved: integral gain (1/s) on the curvature error."""
+    ki_per_s: float = 1.0
+    """Improved: integral gain (1/s) on the curvature error. Its corner ``ki / kp`` (0.27 Hz) sits below the
+    0.4-0.9 Hz at which an arm with mass in water answers: at 4/s (corner 1 Hz) the improved law hunted on the
+    bead twin (docs/EXPERIMENTS.md); the quasi-static PCC twin, which has no such lag, never showed it."""
     kd_s: float = 0.3
     """Improved: derivative gain (s) on the filtered curvature error (brakes stick-slip jumps)."""
     reference_rate_deg_s: float = 20.0
@@ -59,8 +61,10 @@ class ControlConfig:
     least tendon load for its bend (measured on the twins: docs/EXPERIMENTS.md)."""
     integral_deadband_deg: float = 0.15
     """Improved: curvature error (per segment) below which the integral holds still."""
-    integral_zone_deg: float = 2.0
-    """Improved: the integrator's input (curvature error per segment, beyond the dead band) saturates here."""
+    integral_zone_deg: float = 8.0
+    """Improved: the integrator's input (curvature error per segment, beyond the dead band) saturates here, so
+    a lasting error (a payload) is integrated away at most ``ki_per_s * integral_zone_deg`` (8 deg/s) per
+    segment."""
     integral_limit_deg: float = 60.0
     """Improved: anti-windup bound of each segment's integral curvature vector."""
     pretension_N: float = 1.5

@@ -41,6 +41,8 @@ def test_short_lockstep_posture_run_writes_report_and_figures(tmp_path):
     # Posture 1 has theta_d = 0 on segment 1: phi null there only.
     assert data["postures"][0]["rmse_phi_deg"][0] is None and data["postures"][0]["rmse_phi_deg"][2] is not None
     assert (out / "report.md").read_text().startswith("# Experiments on the twin")
+    # The report names the twin's mechanics and explains the differences for that twin, not another's.
+    assert data["plant_model"] == "pcc" and "The twin is PCC by construction" in (out / "report.md").read_text()
     # The machine's speed beside the wall time: a bare loop of 10^6 additions is 10 ms to 2 s anywhere.
     assert 0.01 < data["machine_yardstick_s"] < 2.0
     assert "a bare Python loop of 10^6 additions took" in (out / "report.md").read_text()
@@ -167,3 +169,11 @@ def test_short_zenoh_posture_experiment_on_real_processes(tmp_path):
     assert p["index"] == 3 and _finite(p["rmse_theta_deg"]) and all(v is not None for v in p["rmse_phi_deg"])
     assert max(p["rmse_theta_deg"]) < 10.0
     assert (out / "posture_improved.png").exists()
+
+
+def test_a_bead_twin_report_does_not_call_its_twin_pcc():
+    from lab.experiments.report import _differences
+
+    beads = "\n".join(_differences("beads"))
+    assert "PCC by construction" not in beads and "bead chain in MuJoCo" in beads
+    assert "PCC by construction" in "\n".join(_differences("pcc"))

@@ -132,7 +132,8 @@ def run(which: str, controller: str, *, plant: Plant, plant_name: str, trials: i
     finally:
         bar.close()
     wall_s = time.monotonic() - start
-    header = {"experiment": which, "plant": plant_name, **({"topside_config": config_file} if config_file else {}),
+    header = {"experiment": which, "plant": plant_name, "plant_model": plant.model,
+              **({"topside_config": config_file} if config_file else {}),
               "seed": seed, "trials": trials, "dwell_s": dwell_s, "calibrated": calibrate,
               "runner": "zenoh (real processes, real time)" if zenoh else "lockstep (virtual time)",
               "errors_measured_on": "twin truth q_true against q_d (the estimate's errors under 'estimate')",

@@ -114,7 +114,7 @@ def markdown(report: dict, figures: list[Path], wall_s: float | None) -> str:
             lines.append(f"| {k} | {v} |")
         lines.append("")
     lines += ["## Figures", ""] + [f"- `{p.name}`" for p in figures] + [""]
-    lines += _differences()
+    lines += _differences(report.get("plant_model", "pcc"))
     return "\n".join(lines)
 
 
@@ -248,21 +248,33 @@ def _angles(values) -> str:
     return "(" + ", ".join(f"{v:g}" for v in values) + ")"
 
 
-def _differences() -> list[str]:
+def _differences(plant_model: str = "pcc") -> list[str]:
+    """What makes the twin's figures differ from the paper's, for the twin's mechanics ``plant_model``."""
+    if plant_model == "beads":
+        twin = ["- The twin is a bead chain in MuJoCo (`model = \"beads\"`): rigid links on elastic hinges, tendons "
+                "through every link with capstan friction, weight, buoyancy, drag and added mass. Its shapes are not "
+                "PCC arcs, so a PCC estimate of the tip errs by tens of millimetres under the arm's wet weight, as "
+                "on the paper's arm; the 'estimate vs true tip' rows give it. Gravity, bead friction, drag and the "
+                "non-PCC shape are each switched off in turn in docs/results/beads_paper/FINDINGS.md.",
+                "- Both laws integrate (the paper's adds `gamma J_l (q_d - q)` to the tendon lengths every cycle), "
+                "so both settle where their estimate meets the goal; the true tip then misses the target by the "
+                "estimate's own error."]
+    else:
+        twin = ["- The twin is PCC by construction (each segment is a constant-curvature arc); the real arm is not "
+                "(bead stick-slip, shear, twist), which inflates the paper's tip errors and its phi3 errors where "
+                "segment 3 bends out of the plane of segments 1-2 (postures 7-8).",
+                "- The twin's friction, tendon stretch and routing are parameters (see the plant file). Both laws "
+                "integrate (the paper's adds `gamma J_l (q_d - q)` to the tendon lengths every cycle), so both "
+                "settle where the IMU estimate meets the goal, within a stick-slip jump of the beads (the slip "
+                "quantum under 'Disturbance mitigation'); the paper's law gets there slower and stops farther off. "
+                "On a twin that is exactly PCC both end 1-3 mm from the goal at the tip on the default plant, so the "
+                "twin cannot show the paper's 26 / 15 mm for its law, nor a 3x lower error for ours."]
     return ["## Where and why the twin differs from the paper", "",
             "- Ground truth: the paper measures the tip from video against a 100 mm grid (Kinovea) and has no "
             "ground truth of phi and theta at all; its posture RMSE is the IMU estimate against q_d. Ours uses "
             "the twin's exact configuration, so estimator errors (IMU noise, mounting, drift) count against us. "
             "The estimate-vs-goal figures are the paper-comparable ones.",
-            "- The twin is PCC by construction (each segment is a constant-curvature arc); the real arm is not "
-            "(bead stick-slip, shear, twist), which inflates the paper's tip errors and its phi3 errors where "
-            "segment 3 bends out of the plane of segments 1-2 (postures 7-8).",
-            "- The twin's friction, tendon stretch and routing are parameters (see the plant file). Both laws "
-            "integrate (the paper's adds `gamma J_l (q_d - q)` to the tendon lengths every cycle), so both settle "
-            "where the IMU estimate meets the goal, within a stick-slip jump of the beads (the slip quantum "
-            "under 'Disturbance mitigation'); the paper's law gets there slower and stops farther off. On a twin "
-            "that is exactly PCC both end 1-3 mm from the goal at the tip on the default plant, so the twin "
-            "cannot show the paper's 26 / 15 mm for its law, nor a 3x lower error for ours.",
+            *twin,
             "- Payload: the twin's 200/300 g masses are point loads at the tip with buoyancy of steel; the "
             "paper's hang from a line and swing.",
             "- Pushes: the paper pushes with a rod by hand; ours are seeded point forces of 1-2 N for 1 s at "

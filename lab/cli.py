@@ -62,4 +62,6 @@ def add_parsers(sub) -> None:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--out", default="soak-out")
     p.add_argument("--config", metavar="FILE", help="topside TOML the soaked topside runs with (default: the defaults)")
+    p.add_argument("--plant", metavar="FILE", help="the twin's plant file, e.g. deploy/plants/beads.toml (default: "
+                   "the twin's default plant)")
     p.set_defaults(func=cmd_soak)

@@ -76,6 +76,7 @@ from protocol import (
 )
 from protocol.transport import Publisher, is_stream_key
 from recording.recorder import Recorder
+from sim.plant import Plant, PlantError
 from topside.config import TopsideConfig, load_config
 
 log = logging.getLogger(__name__)
@@ -288,7 +289,7 @@ class Soak:
 
     def __init__(self, *, minutes: float, seed: int, out: str | Path, arm_id: str = "soak",
                  max_faults: int | None = None, kinds: list[str] | None = None,
-                 config_file: str | Path | None = None) -> None:
+                 config_file: str | Path | None = None, plant_file: str | Path | None = None) -> None:
         self.minutes = minutes
         self.seed = seed
         self.out = Path(out)
@@ -298,6 +299,8 @@ class Soak:
         """If given, these fault kinds in turn instead of random draws."""
         self.rng = random.Random(seed)
         self.config_file = None if config_file is None else Path(config_file).resolve()
+        self.plant_file = None if plant_file is None else Path(plant_file).resolve()
+        """The twin's plant file (its mechanics model among the rest); None: the twin's default plant."""
         """The topside TOML the topside runs with (its limits are the checker's); None: the defaults."""
         self.config = load_config(self.config_file)
         self.geometry = self.config.geometry
@@ -325,7 +328,7 @@ class Soak:
         # stands instead of zeroing a bent arm.
         calibration = (self.out / "processes" / "calibration.json").resolve()
         calibration.unlink(missing_ok=True)
-        with SplitSystem(arm_id=self.arm_id, workdir=self.out / "processes",
+        with SplitSystem(arm_id=self.arm_id, workdir=self.out / "processes", plant=self.plant_file,
                          topside_args=self.topside_args(calibration)) as system:
             self.system = system
             system.start()
@@ -730,6 +733,7 @@ class Soak:
         inv = self.checker.invariants
         return {
             "seed": self.seed, "minutes": self.minutes, "wall_time_s": round(wall_s, 1),
+            "plant": None if self.plant_file is None else str(self.plant_file),
             "faults_injected": {"count": len(self.faults), "per_kind": dict(sorted(per_kind.items()))},
             "invariants": {name: {"held": inv[name].violations == 0, "violations": inv[name].violations}
                            for name in INVARIANTS},
@@ -766,8 +770,9 @@ def thresholds(config: TopsideConfig | None = None) -> dict[str, float]:
 
 def markdown(summary: dict) -> str:
     """The summary as Markdown tables."""
+    plant = f"plant `{summary['plant']}`" if summary.get("plant") else "the twin's default plant"
     lines = [f"# Soak: seed {summary['seed']}, {summary['minutes']:g} min, wall time {summary['wall_time_s']:.0f} s",
-             "", f"{summary['faults_injected']['count']} faults injected.", "",
+             "", f"{summary['faults_injected']['count']} faults injected, on {plant}.", "",
              "| fault | injected | worst detection (ms) | limit (ms) | worst recovery (s) | what |",
              "|---|---:|---:|---:|---:|---|"]
     per_kind = summary["faults_injected"]["per_kind"]
@@ -796,15 +801,22 @@ def markdown(summary: dict) -> str:
 
 
 def run_soak_command(args) -> int:
-    """``topside soak --minutes M --seed N --out DIR [--config FILE]``: 0 when every invariant held, 1 otherwise."""
+    """``topside soak --minutes M --seed N --out DIR [--config FILE] [--plant FILE]``: 0 when every invariant held,
+    1 otherwise."""
     max_faults = os.environ.get("SOAK_MAX_FAULTS")
     kinds = [k for k in os.environ.get("SOAK_KINDS", "").split(",") if k]
     unknown = sorted(set(kinds) - set(FAULTS))
     if unknown:
         raise SystemExit(f"SOAK_KINDS: unknown fault kinds {unknown} (known: {', '.join(FAULTS)})")
+    plant = getattr(args, "plant", None)
+    if plant is not None:
+        try:
+            Plant.from_toml(plant)  # its errors here, in one line, rather than from a twin that never starts
+        except PlantError as exc:
+            raise SystemExit(f"topside soak: --plant: {exc}") from None
     soak = Soak(minutes=args.minutes, seed=args.seed, out=args.out, arm_id=os.environ.get("SOAK_ARM_ID", "soak"),
                 max_faults=int(max_faults) if max_faults else None, kinds=kinds or None,
-                config_file=getattr(args, "config", None))
+                config_file=getattr(args, "config", None), plant_file=plant)
     summary = soak.run()
     print(markdown(summary))
     return 0 if all(v["held"] for v in summary["invariants"].values()) else 1

@@ -49,3 +49,20 @@ def test_a_soak_runs_the_topside_with_the_configuration_it_is_given(tmp_path):
     default = Soak(minutes=1.0, seed=1, out=tmp_path / "out2")
     assert "--config" not in default.topside_args(tmp_path / "calibration.json")
     assert thresholds(default.config)["tau_max_N"] == default.config.limits.tau_max_N
+
+
+def test_a_soak_on_a_plant_file_that_does_not_load_stops_with_one_line(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    topside = Path(sys.executable).with_name("topside")
+    proc = subprocess.run([str(topside), "soak", "--minutes", "0.1", "--plant", str(tmp_path / "none.toml"),
+                           "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=60)
+    assert proc.returncode != 0
+    assert proc.stderr.strip().splitlines() == [
+        f"topside soak: --plant: {tmp_path / 'none.toml'}: cannot read plant file: [Errno 2] No such file or "
+        f"directory: '{tmp_path / 'none.toml'}'"]
+    assert not (tmp_path / "out").exists()  # nothing started
+    soak = Soak(minutes=1.0, seed=1, out=tmp_path / "out2", plant_file="deploy/plants/beads.toml")
+    assert soak.plant_file is not None and soak.plant_file.is_absolute() and soak.plant_file.name == "beads.toml"

@@ -299,9 +299,9 @@ class Soak:
         """If given, these fault kinds in turn instead of random draws."""
         self.rng = random.Random(seed)
         self.config_file = None if config_file is None else Path(config_file).resolve()
+        """The topside TOML the topside runs with (its limits are the checker's); None: the defaults."""
         self.plant_file = None if plant_file is None else Path(plant_file).resolve()
         """The twin's plant file (its mechanics model among the rest); None: the twin's default plant."""
-        """The topside TOML the topside runs with (its limits are the checker's); None: the defaults."""
         self.config = load_config(self.config_file)
         self.geometry = self.config.geometry
         self.faults: list[dict] = []

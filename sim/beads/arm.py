@@ -220,9 +220,7 @@ class BeadArm:
     def _tendon_tensions(self, path_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Slide each friction node to the band at path lengths ``path_m`` and the present drive lengths;
         ``(T_arm, T_drive)`` (n,), N, broken tendons 0."""
-        band = self._capstan
-        self._node_m = band.slide(self._node_m, path_m, self.free_length_m, self._grip)
-        arm, drive = band.tensions(self._node_m, path_m, self.free_length_m)
+        self._node_m, arm, drive = self._capstan.slide_tensions(self._node_m, path_m, self.free_length_m, self._grip)
         return arm * self.intact, drive * self.intact
 
     def advance(self, dt_s: float, free_length_m, time_s: float) -> None:

@@ -59,9 +59,17 @@ class CapstanBand:
         """The node (n,), m, after the path lengths became ``path_m`` and the drive lengths ``drive_m`` with the
         node at ``node_m`` before: unchanged where the tendon sticks, else where ``T_arm / T_drive`` is at
         the band's bound. A slack tendon (``path_m <= drive_m``) has both tensions 0 wherever its node is."""
-        out = np.empty(self.k_arm.size)
-        _slide(_floats(node_m), _floats(path_m), _floats(drive_m), _floats(grip), self.k_arm, self.k_drive, out)
-        return out
+        return self.slide_tensions(node_m, path_m, drive_m, grip)[0]
+
+    def slide_tensions(self, node_m: np.ndarray, path_m: np.ndarray, drive_m: np.ndarray,
+                       grip: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``slide``, and the tensions of the node it leaves: ``(node, T_arm, T_drive)`` (n,), m and N, in one
+        pass (what each simulation step needs)."""
+        n = self.k_arm.size
+        node, arm, drive = np.empty(n), np.empty(n), np.empty(n)
+        _slide(_floats(node_m), _floats(path_m), _floats(drive_m), _floats(grip), self.k_arm, self.k_drive,
+               node, arm, drive)
+        return node, arm, drive
 
     def tensions(self, node_m: np.ndarray, path_m: np.ndarray, drive_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(T_arm, T_drive)`` (n,), N, of the node ``node_m`` (pull only)."""
@@ -73,18 +81,20 @@ def _floats(values) -> np.ndarray:
 
 
 @njit(cache=True)
-def _slide(node_m, path_m, drive_m, grip, k_arm, k_drive, out):  # pragma: no cover - compiled
-    """The play operator's return map per tendon (``CapstanBand.slide``), into ``out``."""
-    for i in range(out.size):
+def _slide(node_m, path_m, drive_m, grip, k_arm, k_drive, node, t_arm_out, t_drive_out):  # pragma: no cover
+    """The play operator's return map per tendon (``CapstanBand.slide``) into ``node``, and the tensions
+    ``CapstanBand.tensions`` gives at that node into ``t_arm_out``, ``t_drive_out``."""
+    for i in range(node.size):
         ka, kd, c = k_arm[i], k_drive[i], grip[i]
-        t_arm = ka * max(path_m[i] - node_m[i], 0.0)
-        t_drive = kd * max(node_m[i] - drive_m[i], 0.0)
-        if t_arm > c * t_drive:  # the arm pulls the line in: T_arm = grip T_drive
-            pass
-        elif t_drive > c * t_arm:  # the drive pulls the line out: T_arm = T_drive / grip
-            c = 1.0 / c
-        else:  # it sticks
-            out[i] = node_m[i]
-            continue
-        # The node where T_arm = c T_drive: k_a (l_p - u) = c k_d (u - l_d).
-        out[i] = (ka * path_m[i] + c * kd * drive_m[i]) / (ka + c * kd)
+        u = node_m[i]
+        t_arm = ka * max(path_m[i] - u, 0.0)
+        t_drive = kd * max(u - drive_m[i], 0.0)
+        if t_arm > c * t_drive or t_drive > c * t_arm:
+            if not t_arm > c * t_drive:  # the drive pulls the line out: T_arm = T_drive / grip
+                c = 1.0 / c
+            # else the arm pulls the line in: T_arm = grip T_drive. The node where T_arm = c T_drive:
+            # k_a (l_p - u) = c k_d (u - l_d).
+            u = (ka * path_m[i] + c * kd * drive_m[i]) / (ka + c * kd)
+        node[i] = u
+        t_arm_out[i] = ka * max(path_m[i] - u, 0.0)
+        t_drive_out[i] = kd * max(u - drive_m[i], 0.0)

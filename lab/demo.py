@@ -27,7 +27,8 @@ def run_demo(args: argparse.Namespace) -> int:
         print("topside demo: --dwell must be > 5 s (the steady state is the last 5 s)", file=sys.stderr)
         return 2
     out = Path(args.out)
-    print(f"topside demo: starting arm-twin, subsea-node --sim and topside run --sim over Zenoh on 127.0.0.1; "
+    twin = {"beads": "the bead-chain twin", "pcc": "the arc-chain (PCC) twin"}[plant.model]
+    print(f"topside demo: starting arm-twin ({twin}), subsea-node --sim and topside run --sim over Zenoh on 127.0.0.1; "
           f"Table I, {args.dwell:g} s per posture, controller {args.controller} (about "
           f"{8 * args.dwell / 60 + 0.3:.1f} min)", flush=True)
     try:

@@ -96,7 +96,7 @@ class Imu:
     base_imu: bool = True
     base_mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rate_hz: float = 100.0
-    heading_distortion_deg: float = 0.0
+    heading_distortion_deg: float = 3.0
     heading_distortion_phase_deg: float = 0.0
 
 
@@ -123,7 +123,7 @@ class Plant:
     """The whole plant file. Example: ``Plant().geometry.segments`` -> ``3``."""
 
     seed: int = 0
-    model: str = "pcc"
+    model: str = "beads"
     geometry: Geometry = Geometry()
     mechanics: Mechanics = Mechanics()
     imu: Imu = Imu()
@@ -239,7 +239,7 @@ _SCHEMA: list[tuple[str, str, str, float, float, bool, str, str]] = [
      "amplitude of each sensor's heading error A sin(heading + phase): residual hard-iron distortion of the"
      " magnetometer after calibration, a one-cycle error of a few degrees, 3 typical (Caruso, 'Applications of"
      " magnetic sensors for low cost compass systems', IEEE PLANS 2000; Gebre-Egziabher et al., J. Aerosp."
-     " Eng. 2006); 0 by default until the stored figures are re-made with it"),
+     " Eng. 2006); 0 turns it off"),
     ("imu", "heading_distortion_phase_deg", "float", -360.0, 360.0, False, "deg",
      "phase of the heading distortion: the heading at which it crosses zero going up"),
     ("servo", "spool_radius_m", "float", 0.0, 0.2, True, "m", "tendon spool on the XM430 horn"),

@@ -1,4 +1,4 @@
-"""Shared test helpers: free loopback ports and waiting on conditions with deadlines."""
+"""Shared test helpers: free loopback ports, waiting on conditions with deadlines, the PCC twin's plant."""
 
 from __future__ import annotations
 
@@ -9,8 +9,9 @@ import pytest
 
 from lab.launch import free_port
 from lab.yardstick import yardstick_s
+from sim.plant import Plant
 
-__all__ = ["free_port", "wait_for"]
+__all__ = ["free_port", "pcc_plant", "wait_for"]
 
 _YARDSTICK_MS: list[float] = []
 
@@ -56,3 +57,13 @@ def wait_for(condition: Callable[[], object], timeout_s: float = 5.0, what: str 
 @pytest.fixture
 def port() -> int:
     return free_port()
+
+
+def pcc_plant(data: dict | None = None) -> Plant:
+    """The plant file ``data`` on the arc-chain twin (``model = "pcc"``, sim.mechanics), whatever the default
+    model, and without the magnetometers' heading distortion unless ``data`` gives it: the conditions the
+    thresholds of these tests were measured in (the ideal, fast twin), for the tests of that twin's physics and
+    of the topside's logic. Example: ``pcc_plant({"seed": 3}).model`` -> ``'pcc'``."""
+    data = dict(data or {})
+    data["imu"] = {"heading_distortion_deg": 0.0, **data.get("imu", {})}
+    return Plant.from_dict({"model": "pcc", **data})

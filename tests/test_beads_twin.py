@@ -14,7 +14,7 @@ from sim.twin import Twin
 
 
 def test_plant_validates_the_beads_table_and_names_the_key():
-    assert Plant().model == "pcc"
+    assert Plant().model == "beads"
     with pytest.raises(PlantError, match="beads.joints"):
         Plant.from_dict({"beads": {"joints": "ball"}})
     with pytest.raises(PlantError, match="beads.timestep_s"):
@@ -44,7 +44,7 @@ def test_bead_twin_reports_the_holster_orientations_and_the_last_links_tip():
 
 
 def test_pcc_twin_backbone_ends_at_its_tip():
-    twin = Twin(Plant())
+    twin = Twin(Plant(model="pcc"))
     backbone = twin.backbone_m(points_per_segment=4)
     assert backbone.shape == (13, 3)
     assert np.allclose(backbone[-1], twin.tip_xyz())

@@ -7,11 +7,11 @@ import math
 
 import numpy as np
 import pytest
+from conftest import pcc_plant
 
 from lab.experiments import disturbance
 from lab.experiments.cli import run
 from lab.experiments.schedule import Recording
-from sim.plant import Plant
 
 KEYS = {"experiment", "controller", "plant", "seed", "trials", "dwell_s"}
 POSTURE_KEYS = {"index", "phi_d_deg", "theta_d_deg", "rmse_phi_deg", "rmse_theta_deg", "rmse_kappa_deg",
@@ -25,7 +25,7 @@ def _finite(values) -> bool:
 @pytest.mark.slow
 def test_short_lockstep_posture_run_writes_report_and_figures(tmp_path):
     out = tmp_path / "out"
-    result = run("posture", "improved", plant=Plant(), plant_name="default", trials=2, dwell_s=7.0, seed=3,
+    result = run("posture", "improved", plant=pcc_plant(), plant_name="default", trials=2, dwell_s=7.0, seed=3,
                  out=out, jobs=1, postures=(0, 1), progress=False)
     data = json.loads((out / "report.json").read_text())
     assert KEYS <= set(data) and data["controller"] == "improved" and data["seed"] == 3 and data["trials"] == 2
@@ -54,7 +54,7 @@ def test_short_lockstep_posture_run_writes_report_and_figures(tmp_path):
 @pytest.mark.slow
 def test_short_task_run_covers_both_controllers(tmp_path):
     out = tmp_path / "td"
-    run("task", "both", plant=Plant(), plant_name="default", trials=1, dwell_s=7.0, seed=0, out=out, jobs=2,
+    run("task", "both", plant=pcc_plant(), plant_name="default", trials=1, dwell_s=7.0, seed=0, out=out, jobs=2,
         targets=2, progress=False)
     data = json.loads((out / "report.json").read_text())
     assert [r["controller"] for r in data["runs"]] == ["paper", "improved"]
@@ -71,7 +71,7 @@ def test_short_disturbance_run_reports_the_locked_sag_the_oracle_and_the_slip_qu
     monkeypatch.setattr(disturbance, "LOCKED_SETTLE_S", 8.0)
     monkeypatch.setattr(disturbance, "ORACLE_HOLD_S", 10.0)
     out = tmp_path / "dist"
-    run("disturbance", "improved", plant=Plant(), plant_name="default", trials=1, dwell_s=18.0, seed=0, out=out,
+    run("disturbance", "improved", plant=pcc_plant(), plant_name="default", trials=1, dwell_s=18.0, seed=0, out=out,
         jobs=1, progress=False)
     d = json.loads((out / "report.json").read_text())["disturbance"]
     assert len(d["max_deviation_deg"]) == len(d["recovery_s"]) == len(d["residual_deg"]) == 6
@@ -115,7 +115,7 @@ def test_an_experiment_runs_the_topside_configuration_it_is_given(tmp_path):
     rmse = {}
     for name, config_file in (("default", None), ("feed-forward only", toml)):
         out = tmp_path / name
-        run("posture", "improved", plant=Plant(), plant_name="default", trials=1, dwell_s=7.0, seed=3, out=out,
+        run("posture", "improved", plant=pcc_plant(), plant_name="default", trials=1, dwell_s=7.0, seed=3, out=out,
             jobs=1, postures=(2,), progress=False, config_file=config_file)
         data = json.loads((out / "report.json").read_text())
         assert data.get("topside_config") == (None if config_file is None else str(toml.resolve()))
@@ -161,7 +161,7 @@ def test_disturbance_metrics_report_no_recovery_when_the_error_stays():
 @pytest.mark.slow
 def test_short_zenoh_posture_experiment_on_real_processes(tmp_path):
     out = tmp_path / "z"
-    run("posture", "improved", plant=Plant(), plant_name="default", trials=1, dwell_s=7.0, seed=0, out=out,
+    run("posture", "improved", plant=pcc_plant(), plant_name="default", trials=1, dwell_s=7.0, seed=0, out=out,
         zenoh=True, postures=(2,), progress=False)
     data = json.loads((out / "report.json").read_text())
     assert "zenoh" in data["runner"]

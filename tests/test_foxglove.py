@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import pcc_plant
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
@@ -126,7 +127,7 @@ def chain_end(transforms: dict[str, object], frame: str) -> np.ndarray:
 def lockstep_recording(tmp_path_factory):
     """A viewer recording of a lockstep run: auto-zero, then a task set-point; and its arm id."""
     path = tmp_path_factory.mktemp("foxglove") / "run.mcap"
-    with LockstepSystem() as system:
+    with LockstepSystem(plant=pcc_plant()) as system:
         recorder = Recorder(system.transport, f"arm/{system.arm_id}/**", path, foxglove=True).start()
         for _ in range(50):  # auto-zero, then ACTIVE (a goal sent before the zero is replaced by it)
             system.run_for(0.1)

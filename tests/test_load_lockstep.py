@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import pcc_plant
 
 from lab.experiments import disturbance, report
 from lab.experiments.postures import disturbance_q
@@ -18,7 +19,7 @@ from topside.config import TopsideConfig
 
 @pytest.mark.slow
 def test_a_300_g_payload_is_estimated_within_15_percent_and_its_landing_and_leaving_are_events():
-    system = LockstepSystem(TopsideConfig())
+    system = LockstepSystem(TopsideConfig(), pcc_plant())
     events = []
     system.transport.subscribe(keys.event(system.arm_id), lambda r: events.append(r.message()))
     with system:

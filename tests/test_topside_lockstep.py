@@ -13,6 +13,7 @@ import math
 import msgpack
 import numpy as np
 import pytest
+from conftest import pcc_plant
 
 from lab.harness import LockstepSystem
 from pcc.geometry import canonical
@@ -32,7 +33,7 @@ def _kappa_error_deg(q, q_d) -> np.ndarray:
 
 
 def _started(config: TopsideConfig | None = None) -> LockstepSystem:
-    system = LockstepSystem(config)
+    system = LockstepSystem(config, pcc_plant())
     system.run_for(3.0)
     assert system.topside.safety.mode == "ACTIVE", system.topside.safety.causes
     return system
@@ -369,7 +370,7 @@ def test_a_calibration_file_that_does_not_fit_is_rejected_with_the_reason(tmp_pa
     path = tmp_path / "calibration.json"
     path.write_text('{"version": 1, "arm_id": "another", "n_segments": 3}')
     config = TopsideConfig().replace(safety={"calibration_file": str(path)}).validate()
-    system = LockstepSystem(config)
+    system = LockstepSystem(config, pcc_plant())
     events = []
     system.transport.subscribe(keys.event(system.arm_id), lambda r: events.append(r.message()))
     try:

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import pcc_plant
 
 from firmware_bridge import xm430_table as xt
 from firmware_bridge.errors import ServoHardwareError
@@ -20,7 +21,7 @@ RADIUS_M = 0.01
 
 def _plant() -> Plant:
     mechanics = {"friction_moment_Nm": [0.0] * 3, "friction_axial_coeff": 0.0, "segment_wet_weight_N": [0.0] * 3}
-    return Plant.from_dict({"mechanics": mechanics, "geometry": {"proximal_routing_radius_m": 0.0}})
+    return pcc_plant({"mechanics": mechanics, "geometry": {"proximal_routing_radius_m": 0.0}})
 
 
 def _rig(current_limit_mA: float = 1500.0):

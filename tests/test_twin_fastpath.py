@@ -3,10 +3,10 @@
 import math
 
 import numpy as np
+from conftest import pcc_plant
 
 from pcc.rotations import rotation_from_rpy_deg, rotation_to_quaternion
 from sim.mechanics import generalised_forces_scalar, tip_rotations_scalar
-from sim.plant import Plant
 from sim.sensors import QUATERNION_LSB, rotation_from_vector
 from sim.twin import Twin
 
@@ -14,7 +14,7 @@ from sim.twin import Twin
 def test_scalar_generalised_forces_match_the_numpy_path():
     rng = np.random.default_rng(11)
     for segments in (1, 3, 6):
-        twin = Twin(Plant.from_dict({"geometry": {"segments": segments,
+        twin = Twin(pcc_plant({"geometry": {"segments": segments,
                                                   "segment_length_m": [1.0 / segments] * segments}}))
         mech = twin.mechanics
         for scale in (0.0, 1e-3, 0.5, 1.5):
@@ -40,7 +40,7 @@ def _reference_quaternions(imu, tip_rotations, time_s, noise):
 
 
 def test_scalar_imu_quaternions_match_the_numpy_formulation():
-    twin = Twin(Plant.from_dict({"seed": 5, "imu": {"noise_deg": 2.0, "heading_drift_deg_per_min": 30.0,
+    twin = Twin(pcc_plant({"seed": 5, "imu": {"noise_deg": 2.0, "heading_drift_deg_per_min": 30.0,
                                                     "heading_distortion_deg": 3.0,
                                                     "heading_distortion_phase_deg": 40.0}}))
     twin.mechanics.k[:] = [[0.3, -0.2], [0.0, 0.9], [-1.2, 0.4]]
@@ -60,7 +60,7 @@ def test_scalar_imu_quaternions_match_the_numpy_formulation():
 
 
 def test_scalar_tip_rotations_match_the_geometry_frames():
-    twin = Twin(Plant())
+    twin = Twin(pcc_plant())
     twin.mechanics.k[:] = [[0.3, -0.2], [0.0, 0.9], [-1.2, 1e-5]]
     rows = tip_rotations_scalar(twin.mechanics.k.ravel().tolist(), twin.mechanics.lengths_m.tolist())
     assert np.allclose(np.reshape(rows, (3, 3, 3)), twin.frames()[1:, :3, :3], atol=1e-14)

@@ -10,10 +10,10 @@ import math
 
 import numpy as np
 import pytest
+from conftest import pcc_plant
 
 from pcc.geometry import ArmGeometry, canonical, to_kappa
 from pcc.rotations import quaternion_to_rotation, rotation_from_rpy_deg
-from sim.plant import Plant
 from sim.twin import Twin
 
 RATE_HZ = 50
@@ -86,7 +86,7 @@ def _error_deg(twin: Twin, q_d: np.ndarray) -> np.ndarray:
 
 
 def test_paper_law_on_table_i_postures_errs_by_a_few_degrees():
-    twin = Twin(Plant())
+    twin = Twin(pcc_plant())
     law = PaperLaw(twin)
     rmse = []
     for posture in TABLE_I_DEG:
@@ -105,7 +105,7 @@ def test_paper_law_on_table_i_postures_errs_by_a_few_degrees():
 
 
 def test_300g_tip_load_deviates_about_6_degrees_under_the_paper_law():
-    twin = Twin(Plant())
+    twin = Twin(pcc_plant())
     law = PaperLaw(twin)
     q_d = _q_deg(LOAD_POSTURE_DEG)
     for _ in range(20 * RATE_HZ):
@@ -121,7 +121,7 @@ def test_300g_tip_load_deviates_about_6_degrees_under_the_paper_law():
 
 @pytest.mark.parametrize("posture", [TABLE_I_DEG[2], TABLE_I_DEG[6]])
 def test_nominal_tendon_lengths_open_loop_land_off_the_set_point(posture):
-    twin = Twin(Plant())
+    twin = Twin(pcc_plant())
     q_d = _q_deg(posture)
     twin.set_tendon_payout_m((NOMINAL.tendon_lengths(q_d) - NOMINAL.tendon_lengths(np.zeros((3, 2)))).ravel())
     for _ in range(1000):

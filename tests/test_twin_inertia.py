@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import pcc_plant
 
 from sim.plant import Plant
 from sim.twin import Twin
@@ -16,14 +17,14 @@ def _inertial(**mechanics) -> Plant:
     base = {"inertia": True, "friction_moment_Nm": [0.0] * 3, "friction_axial_coeff": 0.0,
             "segment_wet_weight_N": [0.0] * 3}
     base.update(mechanics)
-    return Plant.from_dict({"mechanics": base, "geometry": {"proximal_routing_radius_m": 0.0}})
+    return pcc_plant({"mechanics": base, "geometry": {"proximal_routing_radius_m": 0.0}})
 
 
 def test_one_segment_with_a_tip_mass_rings_at_the_closed_form_frequency():
     # One straight segment, massless, no drag, no damping, a neutrally buoyant 0.3 kg sphere at the tip
     # (0.15 kg of added mass). At k = 0 the tip moves by L/2 per radian, so M = m L^2 / 4, and with four
     # tendons at 90 deg K_eff = K + 2 k_t r^2 in every direction: omega = sqrt(K_eff / M).
-    plant = Plant.from_dict({
+    plant = pcc_plant({
         "geometry": {"segments": 1, "segment_length_m": [1.0 / 3.0], "proximal_routing_radius_m": 0.0},
         "mechanics": {"inertia": True, "friction_moment_Nm": [0.0], "friction_axial_coeff": 0.0,
                       "segment_wet_weight_N": [0.0], "segment_mass_kg": [0.0], "added_mass_kg_per_m": 0.0,
@@ -83,7 +84,7 @@ def test_inertial_arm_comes_to_rest_at_the_potential_minimum():
 
 
 def test_inertial_arm_holds_still_inside_the_friction_dead_band():
-    twin = Twin(Plant.from_dict({"mechanics": {"inertia": True, "segment_wet_weight_N": [0.0] * 3}}))
+    twin = Twin(pcc_plant({"mechanics": {"inertia": True, "segment_wet_weight_N": [0.0] * 3}}))
     payout = np.zeros(12)
     payout[0] = -0.006
     twin.set_tendon_payout_m(payout)

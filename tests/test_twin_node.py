@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import pcc_plant
 
 from firmware_bridge import xm430_table as xt
 from protocol import SimCommand, SimImu, SimLoadCells, SimTruth, decode, encode, keys, open_transport
@@ -18,7 +19,7 @@ ARM = "t1"
 class Rig:
     def __init__(self, name: str, plant: Plant | None = None):
         self.transport = open_transport(f"loop://{name}")
-        self.twin = Twin(plant or Plant())
+        self.twin = Twin(plant or pcc_plant())
         self.servos = attach_servos(self.twin, list(range(1, 13)), [1] * 12)
         self.node = TwinNode(self.twin, self.transport, ARM).start()
         self.got: dict[str, list] = {"imu": [], "load_cells": [], "truth": []}
@@ -198,7 +199,7 @@ def test_skipped_ticks_publish_nothing_and_leave_the_published_samples_unchanged
 
 def test_truth_is_not_built_when_nobody_listens_on_loopback():
     transport = open_transport("loop://truth_unheard")
-    twin = Twin(Plant())
+    twin = Twin(pcc_plant())
     attach_servos(twin, list(range(1, 13)), [1] * 12)
     node = TwinNode(twin, transport, ARM).start()
     got = []

@@ -5,6 +5,7 @@ import tomllib
 
 import numpy as np
 import pytest
+from conftest import pcc_plant
 from scipy.optimize import minimize
 
 from pcc.rotations import quaternion_to_rotation
@@ -17,7 +18,7 @@ from sim.twin import Twin
 def _plant(**mechanics) -> Plant:
     base = {"friction_moment_Nm": [0.0] * 3, "friction_axial_coeff": 0.0, "segment_wet_weight_N": [0.0] * 3}
     base.update(mechanics)
-    return Plant.from_dict({"mechanics": base, "geometry": {"proximal_routing_radius_m": 0.0}})
+    return pcc_plant({"mechanics": base, "geometry": {"proximal_routing_radius_m": 0.0}})
 
 
 def _settle(twin: Twin, seconds: float = 5.0) -> None:
@@ -64,7 +65,7 @@ def test_tendon_paid_out_past_its_path_length_reads_zero_tension():
 
 
 def test_change_inside_the_friction_dead_band_moves_nothing():
-    plant = Plant.from_dict({"mechanics": {"segment_wet_weight_N": [0.0] * 3}})
+    plant = pcc_plant({"mechanics": {"segment_wet_weight_N": [0.0] * 3}})
     twin = Twin(plant)
     payout = np.zeros(12)
     payout[0] = -0.006
@@ -110,7 +111,7 @@ def test_locked_motors_300g_payload_deflects_by_stiffness(gravity):
 def test_flipping_gravity_flips_the_sag():
     tips = []
     for g in ((0.0, 1.0, 0.0), (0.0, -1.0, 0.0)):
-        twin = Twin(Plant.from_dict({"mechanics": {"gravity_dir_base": list(g)}}))
+        twin = Twin(pcc_plant({"mechanics": {"gravity_dir_base": list(g)}}))
         twin.set_tip_payload(0.2)
         _settle(twin, 5.0)
         tips.append(twin.tip_xyz())
@@ -119,7 +120,7 @@ def test_flipping_gravity_flips_the_sag():
 
 
 def test_imu_noise_and_quantisation_match_the_file():
-    plant = Plant.from_dict({"seed": 7, "imu": {"noise_deg": 0.5, "heading_drift_deg_per_min": 0.0}})
+    plant = pcc_plant({"seed": 7, "imu": {"noise_deg": 0.5, "heading_drift_deg_per_min": 0.0}})
     twin = Twin(plant)
     truth = twin.imu.true_orientations(twin.frames()[1:, :3, :3], 0.0)
     angles = []
@@ -135,7 +136,7 @@ def test_imu_noise_and_quantisation_match_the_file():
 
 def test_heading_drift_rotates_about_world_z():
     # the drift alone (the heading distortion, a function of each sensor's heading, would add to it)
-    plant = Plant.from_dict({"imu": {"noise_deg": 0.0, "heading_drift_deg_per_min": 6.0,
+    plant = pcc_plant({"imu": {"noise_deg": 0.0, "heading_drift_deg_per_min": 6.0,
                                      "heading_distortion_deg": 0.0}})
     twin = Twin(plant)
     r0 = twin.imu.true_orientations(twin.frames()[1:, :3, :3], 0.0)
@@ -146,7 +147,7 @@ def test_heading_drift_rotates_about_world_z():
 
 
 def test_load_cell_voltages_follow_gain_offset_noise():
-    plant = Plant.from_dict({"load_cell": {"gain_V_per_N": 0.04, "offset_V": 0.6, "noise_N": 0.1}})
+    plant = pcc_plant({"load_cell": {"gain_V_per_N": 0.04, "offset_V": 0.6, "noise_N": 0.1}})
     twin = Twin(plant)
     volts = np.array([twin.load_cell_voltages() for _ in range(3000)])
     assert volts.mean() == pytest.approx(0.6, abs=5e-4)
@@ -155,7 +156,7 @@ def test_load_cell_voltages_follow_gain_offset_noise():
 
 def test_same_seed_same_run():
     def run():
-        twin = Twin(Plant.from_dict({"seed": 3}))
+        twin = Twin(pcc_plant({"seed": 3}))
         payout = np.zeros(12)
         payout[5] = -0.01
         twin.set_tendon_payout_m(payout)
@@ -183,7 +184,7 @@ def test_same_seed_same_run():
 )
 def test_plant_errors_name_the_key(data, key):
     with pytest.raises(PlantError, match=key.replace("[", r"\[").replace("]", r"\]")):
-        Plant.from_dict(data)
+        pcc_plant(data)
 
 
 def test_dump_plant_parses_back_to_the_default(capsys, tmp_path):
@@ -202,7 +203,7 @@ def test_dump_plant_parses_back_to_the_default(capsys, tmp_path):
 def test_a_slowly_pulled_segment_jumps_by_its_slip_quantum():
     # Stick-slip: the moment on a stuck segment builds up to the dead band D, then the segment slides against
     # kinetic_ratio * D until its springs have shed the rest: (1 - ratio) D / K (ArmMechanics.slip_quantum_rad).
-    plant = Plant.from_dict({"mechanics": {"segment_wet_weight_N": [0.0] * 3}})
+    plant = pcc_plant({"mechanics": {"segment_wet_weight_N": [0.0] * 3}})
     twin = Twin(plant)
     mech = twin.mechanics
     payout = np.zeros(12)

@@ -105,23 +105,20 @@ def test_arm_twin_serves_the_servo_pty_and_publishes_on_zenoh(twin_process):
 
             wait_for(reeled, 5.0, "servo 1 at its goal")
 
-            # Let the bend settle (the beads stick: q stops changing) so the sag below is the payload's own.
-            seen = {"q": None, "since": time.monotonic()}
-
-            def stuck():
-                q = latest().q
-                if q != seen["q"]:
-                    seen["q"], seen["since"] = q, time.monotonic()
-                return time.monotonic() - seen["since"] > 0.2
-
-            wait_for(stuck, 10.0, "the bent arm to stick")
-            tip0 = np.array(latest().tip_xyz_m)
+            # The bead arm rings slowly about its bend (a 3 s mode, lightly damped at this amplitude): the tip
+            # before the payload is its mean over 1 s.
+            time.sleep(1.0)
+            before = []
+            wait_for(lambda: before.append(latest().tip_xyz_m) or len(before) >= 100, 5.0, "1 s of truth",
+                     poll_s=0.01)
+            tip0 = np.mean(before, axis=0)
             transport.publish(keys.sim(ARM, "cmd"), SimCommand(action="payload", params={"mass_kg": 0.3}))
 
             def sagged():
                 tip = np.array(latest().tip_xyz_m)
-                # Lockstep, the same pull and payload move the tip out by 31 mm and down by 3 mm.
-                return tip[2] < tip0[2] - 0.001 and np.hypot(*tip[:2]) > np.hypot(*tip0[:2]) + 0.015
+                # Lockstep, the same pull and payload move the tip out by 330 mm and down by 110 mm: segments 2
+                # and 3, their tendons at the zero, fold under the load.
+                return tip[2] < tip0[2] - 0.05 and np.hypot(*tip[:2]) > np.hypot(*tip0[:2]) + 0.15
 
             wait_for(sagged, 10.0, "the tip sagging under 300 g")
 

@@ -67,3 +67,32 @@ def test_twin_node_publishes_the_true_backbone(model):
     assert np.allclose(backbone[0], 0.0) and np.allclose(backbone[-1], truth.tip_xyz_m)
     if model == "beads":
         assert len(backbone) == twin.mechanics.n_links + 1  # every link node and the tip
+
+
+@pytest.mark.parametrize("model", ["beads", "pcc"])
+def test_a_repaired_tendon_is_re_tied_snug_whatever_its_servo_reeled_in_while_cut(model):
+    twin = Twin(Plant.from_dict({"model": model, "imu": {"noise_deg": 0.0}}))
+    payout = np.zeros(12)
+    payout[[0, 2]] = -0.004  # both tendons of a pair pretensioned: the arm stays straight
+    twin.set_tendon_payout_m(payout)
+    for _ in range(100):
+        twin.step(0.01)
+    before = twin.tensions_N()
+    assert before[0] > 5.0 and before[2] > 5.0
+    twin.break_tendon(0)
+    payout[0] = -0.018  # the slack take-up reels the cut tendon in 14 mm more
+    twin.set_tendon_payout_m(payout)
+    for _ in range(100):
+        twin.step(0.01)
+    assert twin.tensions_N()[0] == 0.0
+    twin.break_tendon(0, broken=False)
+    # Re-tied at its path's length: no tension at first (a re-tie at the old length would pull 14 mm x 6000 N/m
+    # = 84 N on top of the pretension), and it pulls again as soon as its servo reels in.
+    assert twin.tensions_N()[0] < 1e-9
+    twin.step(0.05)
+    assert twin.tensions_N()[0] < 3.0
+    payout[0] -= 0.002
+    twin.set_tendon_payout_m(payout)
+    for _ in range(100):
+        twin.step(0.01)
+    assert 5.0 < twin.tensions_N()[0] < 20.0

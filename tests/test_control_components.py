@@ -175,6 +175,28 @@ def test_a_tendon_without_tension_that_the_model_has_stretched_is_reported_broke
     assert [c for _, c, _ in res.events if c.startswith("tendon_broken")] == ["tendon_broken_cleared"]
 
 
+def test_a_mended_tendon_is_watched_afresh_from_where_it_is_rearmed():
+    sup, lim = _supervisor(broken_after_m=0.01)
+    l = np.zeros(4)
+    tensions = np.array([0.0, 5.0, 5.0, 5.0])
+    stretch = np.array([0.015, 0.001, 0.001, 0.001])  # the arm sagged while tendon 0 was cut
+    sup.apply(l, l, tensions, expected_stretch_m=stretch)
+    assert sup.broken.tolist() == [True, False, False, False]
+    # Mended snug: it reads nothing yet, the model still has it 15 mm stretched. Re-armed, it is slack, not
+    # broken, and the take-up reels it in (a negative length change).
+    sup.rearm()
+    res = sup.apply(l, l, tensions, expected_stretch_m=stretch)
+    assert not sup.broken.any() and res.l_cmd[0] < 0.0
+    # Reeled in 10 mm more and still nothing: broken after all.
+    res = sup.apply(l, l, tensions, expected_stretch_m=stretch + [0.0105, 0, 0, 0])
+    assert sup.broken.tolist() == [True, False, False, False]
+    # Once it pulls it is watched from the zero again: a later cut with 15 mm of model stretch is a break.
+    sup.rearm()
+    sup.apply(l, l, np.full(4, 5.0), expected_stretch_m=stretch)
+    sup.apply(l, l, tensions, expected_stretch_m=stretch)
+    assert sup.broken.tolist() == [True, False, False, False]
+
+
 def test_safety_modes_follow_causes_and_requests():
     s = SafetyMachine()
     assert s.mode == "INIT"

@@ -151,8 +151,8 @@ class CommandHandler:
         if cmd.mode == "run":
             s.clear_cause("operator_hold")
             if s.clear_cause("tendon_broken"):
-                # The operator has inspected the tendon: start watching it afresh.
-                self.supervisor.broken[:] = False
+                # The operator has mended the tendon: start watching it afresh, from where it is.
+                self.supervisor.rearm()
             self.reporter.clear_cause("control_fault", now_s)
             self.goal.relaxing = False
             s.stopped = False

@@ -46,11 +46,25 @@ class TensionSupervisor:
         self._alarm = np.zeros(n_tendons, bool)
         self._slack = np.zeros(n_tendons, bool)
         self.broken = np.zeros(n_tendons, bool)
+        self._stretch_m = np.zeros(n_tendons)
+        """The nominal model's stretch of each tendon at the last check."""
+        self._rearmed_at_m = np.zeros(n_tendons)
+        """Per tendon, the stretch it was re-armed at (0: watched from the zero)."""
 
     def reset(self) -> None:
         """Forget every tendon condition (a new zero)."""
         self.broken[:] = False
         self._warn[:] = self._alarm[:] = self._slack[:] = False
+        self._rearmed_at_m[:] = 0.0
+
+    def rearm(self) -> None:
+        """Watch the tendons reported broken afresh (the operator has mended them): each is broken again only
+        once the slack take-up has reeled it in ``broken_after_m`` past where it is now and it still reads
+        nothing. A mended tendon is tied snug, so the nominal model, which saw the arm sag while it was cut,
+        may have it stretched by more than ``broken_after_m`` already; watched from the zero, it would be
+        reported broken again at once and never taken up."""
+        self._rearmed_at_m[self.broken] = np.maximum(self._stretch_m[self.broken], 0.0)
+        self.broken[:] = False
 
     def apply(self, l_prev: np.ndarray, l_proposed: np.ndarray, tensions_N: np.ndarray,
               expected_stretch_m: np.ndarray | None = None) -> SupervisionResult:
@@ -96,7 +110,9 @@ class TensionSupervisor:
         # Broken, or slack beyond recovery: no tension although the nominal model says it is stretched.
         if expected_stretch_m is not None:
             stretch = np.asarray(expected_stretch_m, dtype=float) - (l_cmd - l_prev)
-            broken_now = (tau < lim.tau_broken_N) & (stretch > lim.broken_after_m)
+            self._stretch_m[:] = stretch
+            self._rearmed_at_m[tau >= lim.tau_min_N] = 0.0  # pulling again: watched from the zero
+            broken_now = (tau < lim.tau_broken_N) & (stretch - self._rearmed_at_m > lim.broken_after_m)
             self._edges(events, broken_now, self.broken, "error", "tendon_broken",
                         lambda i: f"tendon {i} reads {tau[i]:.2f} N although the model has it stretched "
                                   f"{stretch[i] * 1e3:.0f} mm: slack or broken",

@@ -475,10 +475,6 @@ class ArmMechanics:
         return self._q_ext
 
     # -- tendons and time integration -----------------------------------------------------------------
-    def path_length_m(self) -> np.ndarray:
-        """Each tendon's path length through the arm as it is now (n*n_t,), m."""
-        return self.jacobian @ self.k.reshape(-1) + self.rest_length_m
-
     def tensions_N(self, k: np.ndarray | None = None) -> np.ndarray:
         """Tendon tensions (n*n_t,) at the present free lengths: ``k_t max(0, l(k) - free)``."""
         kk = self.k if k is None else k

@@ -48,8 +48,6 @@ class Twin:
         self.load_cells = LoadCellModel(self.plant, self.rng)
         self.time_s = 0.0
         self._tension = np.zeros(self.geometry.n_tendons)
-        self._splice_m = np.zeros(self.geometry.n_tendons)
-        """What each repair added to its tendon's length (m): a mended tendon is re-tied snug."""
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Twin:
@@ -62,7 +60,8 @@ class Twin:
         if not dt_s > 0.0:
             raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
         self.servos.advance(dt_s, self._tension)
-        self.mechanics.advance(dt_s, self._drive_length_m(), self.time_s)
+        free = self.mechanics.rest_length_m + self.servos.payout_m()
+        self.mechanics.advance(dt_s, free, self.time_s)
         self.time_s += dt_s
         self._tension = self.mechanics.tensions_N()
 
@@ -156,22 +155,7 @@ class Twin:
         """Remove every point force."""
         self.mechanics.clear_point_forces()
 
-    def _drive_length_m(self) -> np.ndarray:
-        """Each tendon's length from its anchor to its spool: rest length, servo payout, repairs."""
-        return self.mechanics.rest_length_m + self.servos.payout_m() + self._splice_m
-
     def break_tendon(self, tendon: int, broken: bool = True) -> None:
-        """Cut (``broken=False``: repair) tendon ``i * n_t + j``: it carries no tension while cut.
-
-        A repair re-ties the tendon snug, at the length its path has then, as a hand ties a knot: if its
-        servo reeled in while it was cut (the slack take-up pulls on a tendon that reads nothing), the mended
-        tendon starts without tension, not stretched by what the servo reeled in. Example: cut, the servo
-        reels in 14 mm, repaired: 0 N, where a re-tie at the old length would pull 6000 N/m x 14 mm = 84 N."""
-        if not 0 <= tendon < self._splice_m.size:
-            raise ValueError(f"tendon must be 0..{self._splice_m.size - 1}, got {tendon!r}")
-        if not broken:
-            stretch_m = self.mechanics.path_length_m()[tendon] - self._drive_length_m()[tendon]
-            self._splice_m[tendon] += max(0.0, stretch_m)
-            self.mechanics.free_length_m[:] = self._drive_length_m()
+        """Cut (``broken=False``: repair) tendon ``i * n_t + j``: it carries no tension while cut."""
         self.mechanics.break_tendon(tendon, broken)
         self._tension = self.mechanics.tensions_N()

@@ -7,10 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from protocol import SimTruth, decode, keys, open_transport
+from lab.harness import LockstepSystem
+from protocol import ModeCommand, SimTruth, decode, keys, open_transport
 from sim.node import TwinNode
 from sim.plant import Plant, PlantError
 from sim.twin import Twin
+from topside.config import TopsideConfig
 
 
 def test_plant_validates_the_beads_table_and_names_the_key():
@@ -69,30 +71,32 @@ def test_twin_node_publishes_the_true_backbone(model):
         assert len(backbone) == twin.mechanics.n_links + 1  # every link node and the tip
 
 
-@pytest.mark.parametrize("model", ["beads", "pcc"])
-def test_a_repaired_tendon_is_re_tied_snug_whatever_its_servo_reeled_in_while_cut(model):
-    twin = Twin(Plant.from_dict({"model": model, "imu": {"noise_deg": 0.0}}))
-    payout = np.zeros(12)
-    payout[[0, 2]] = -0.004  # both tendons of a pair pretensioned: the arm stays straight
-    twin.set_tendon_payout_m(payout)
-    for _ in range(100):
-        twin.step(0.01)
-    before = twin.tensions_N()
-    assert before[0] > 5.0 and before[2] > 5.0
-    twin.break_tendon(0)
-    payout[0] = -0.018  # the slack take-up reels the cut tendon in 14 mm more
-    twin.set_tendon_payout_m(payout)
-    for _ in range(100):
-        twin.step(0.01)
-    assert twin.tensions_N()[0] == 0.0
-    twin.break_tendon(0, broken=False)
-    # Re-tied at its path's length: no tension at first (a re-tie at the old length would pull 14 mm x 6000 N/m
-    # = 84 N on top of the pretension), and it pulls again as soon as its servo reels in.
-    assert twin.tensions_N()[0] < 1e-9
-    twin.step(0.05)
-    assert twin.tensions_N()[0] < 3.0
-    payout[0] -= 0.002
-    twin.set_tendon_payout_m(payout)
-    for _ in range(100):
-        twin.step(0.01)
-    assert 5.0 < twin.tensions_N()[0] < 20.0
+
+def test_on_the_bead_twin_a_cut_tendon_is_not_reeled_in_and_its_repair_stays_far_below_tau_max():
+    """Tendon 4 cut at a bent posture, held 2 s after the HOLD, re-seated and run again (the soak's
+    tendon_break). Before the take-up bound the law and the take-up reeled the cut tendon in 14 mm before the
+    break was reported (1.2 s), and the re-seated tendon reached 116 N of true tension (tau_max 130 N); now
+    it is held at 5.7 mm, reported within 1.25 s, and the repair peaks at 69 N."""
+    with LockstepSystem(TopsideConfig(), Plant()) as system:
+        system.run_for(3.0)
+        system.goto_config(np.radians([-90, 40, -45, 10, -90, 35]).reshape(3, 2))
+        system.run_for(15.0)
+        t_cut = system.twin.time_s
+        system.sim_command("tendon_break", tendon=4)
+        while system.topside.safety.mode != "HOLD" and system.twin.time_s < t_cut + 3.0:
+            system.run_for(0.01)
+        assert system.topside.safety.mode == "HOLD"
+        assert system.twin.time_s - t_cut < 1.5
+        assert system.topside.hardware.l_cmd[4] > -0.008
+        system.run_for(2.0)
+        system.sim_command("tendon_repair", tendon=4)
+        peak = 0.0
+        for _ in range(20):
+            system.run_for(0.01)
+            peak = max(peak, float(system.twin.tensions_N().max()))
+        system.operator.send(keys.cmd_mode(system.arm_id), ModeCommand(mode="run", reason="tendon re-seated"))
+        for _ in range(300):
+            system.run_for(0.01)
+            peak = max(peak, float(system.twin.tensions_N().max()))
+        assert system.topside.safety.mode == "ACTIVE"
+        assert peak < 85.0

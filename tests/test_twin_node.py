@@ -128,11 +128,6 @@ def test_a_broken_tendon_carries_no_tension():
         assert rig.got["truth"][-1].tensions_N[0] == 0.0
         assert rig.twin.q[0, 1] < 0.5 * bent
         rig.command("tendon_repair", tendon=0)
-        rig.run(0.5)
-        # Re-tied snug at the straightened arm's path: no tension until its servo reels it in again.
-        assert rig.got["truth"][-1].tensions_N[0] < 1.0
-        payout[0] = -0.008
-        rig.servos.set_goal_payout_m(payout)
         rig.run(2.0)
         assert rig.got["truth"][-1].tensions_N[0] > 5.0
     finally:

@@ -182,10 +182,6 @@ class BeadArm:
         """Remove every point push."""
         self.pushes.clear()
 
-    def path_length_m(self) -> np.ndarray:
-        """Each tendon's path length through the links as they are now (n*n_t,), m."""
-        return self._length_m.copy()
-
     def break_tendon(self, tendon: int, broken: bool = True) -> None:
         """Cut (``broken=False``: repair) tendon ``i * n_t + j``: it carries no tension while cut."""
         if not 0 <= tendon < self.intact.size:

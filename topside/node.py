@@ -264,8 +264,22 @@ class TopsideNode:
         if self._last_control_s is not None:
             dt = min(max(now_s - self._last_control_s, 0.5 * dt), 2.0 * dt)
         self._last_control_s = now_s
+        # The load observer's estimate enters this cycle's command only through its feed-forward; without it,
+        # the observer runs after the goals are written (the same inputs, so the same estimate), off the path
+        # from the IMU batch to the servos.
+        ahead = self.config.load.feedforward
+        if ahead:
+            self.controller.set_tip_load(self._observe_load(now_s, dt))
+        self._command(now_s, dt)
+        if not ahead:
+            self._observe_load(now_s, dt)
+
+    def _observe_load(self, now_s: float, dt: float) -> np.ndarray:
+        return self.load.update(now_s, self.q, self.hardware.tensions, self.estimator, self._base_quat, dt)
+
+    def _command(self, now_s: float, dt: float) -> None:
+        """The law's command, through the tension supervision, to the servos (unless a limit holds the arm)."""
         hw, goal = self.hardware, self.commands.goal
-        self.controller.set_tip_load(self.load.update(now_s, self.q, hw.tensions, self.estimator, self._base_quat, dt))
         proposed = self.controller.update(self.q.copy(), goal.q, hw.l_cmd, hw.tensions, dt)
         if not np.all(np.isfinite(proposed)):
             self._control_fault(proposed, now_s)

@@ -38,7 +38,8 @@ REQUIRED = {
     "kinematics": ["ik_cold_us_p50", "ik_cold_us_p99", "ik_warm_us_p50", "ik_success_rate", "scipy_ik_us_p50",
                    "scipy_success_rate", "estimation_jacobian_us_p50", "shape_estimation_us_p50",
                    "shape_estimation_us_p99", "estimation_us_p50", "estimation_us_p99"],
-    "loop": ["cycle_us_p50", "cycle_us_p99", "e2e_ms_p50", "e2e_ms_p99", "missed_deadlines"],
+    "loop": ["cycle_us_p50", "cycle_us_p99", "cycle_to_goal_us_p50_3", "cycle_to_goal_us_p99_3", "e2e_ms_p50",
+             "e2e_ms_p99", "missed_deadlines"],
     "twin": ["realtime_factor", "realtime_factor_beads"],
     "bus": ["servo_cycle_ms_p50", "servo_cycle_ms_p99", "servo_wire_bound_ms", "imu_read_ms_p50",
             "imu_wire_bound_ms"],
@@ -139,10 +140,16 @@ def table_rows(r: dict) -> list[tuple[str, str, str, str, str]]:
          f"PCC estimate {k['estimation_us_p50']:.0f} / {k['estimation_us_p99']:.0f} us", "-", "-"),
     ]
     p50, p99 = lp["cycle_us_p50"], lp["cycle_us_p99"]
+    yard = r["machine"].get("yardstick_ms", math.nan)
+    bound = 500.0 * max(1.0, yard / 40.0) if not math.isnan(yard) else math.nan
+    to_goal = lp.get("cycle_to_goal_us_p50_3", math.nan), lp.get("cycle_to_goal_us_p99_3", math.nan)
+    rows.append(("control cycle to goals written, 3 segments p50 / p99", f"{to_goal[0]:.0f} / {to_goal[1]:.0f} us",
+                 "the whole cycle below", f"p99 < {bound:.0f} us (500 at a 40 ms yardstick, {yard:.0f} ms here)",
+                 _verdict(_lt(to_goal[1], bound))))
     for n in ("3", "6", "12", "24"):
         linear = p99["3"] * int(n) / 3
         if n == "3":
-            target, ok = "p99 < 500 us", _lt(p99[n], 500.0)
+            target, ok = f"p99 < {bound:.0f} us (scaled)", _lt(p99[n], bound)
         elif n == "24":
             target, ok = f"p99 < 8x 3-seg ({8 * p99['3']:.0f} us)", _lt(p99[n], 8 * p99["3"])
         else:

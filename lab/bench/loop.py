@@ -65,6 +65,9 @@ class StubServos:
         self._states = {i: ServoState(position_ticks=2048, velocity_rad_s=0.0, current_mA=120.0, hardware_error=0)
                         for i in self.ids}
         self.goals: dict[int, int] = {}
+        self.written_ns: int | None = None
+        """Clock and device time so far (ns) when the last goals were written: the end of the command path."""
+        self.device_ns_at_write = 0
 
     def connect(self) -> None:
         pass
@@ -89,6 +92,7 @@ class StubServos:
 
     def write_goal_ticks(self, goals: dict[int, int]) -> None:
         t0 = _clock_ns()
+        self.written_ns, self.device_ns_at_write = t0, self._timer.ns
         self.goals = goals
         self._timer.ns += _clock_ns() - t0
 
@@ -151,8 +155,11 @@ def imu_batch(geometry: ArmGeometry, q: np.ndarray, seq: int, t_ns: int) -> ImuB
     return ImuBatch(seq=seq, t_ns=t_ns, src="bench:subsea", sensors=sensors)
 
 
-def cycle_times_us(n_segments: int, cycles: int, warmup: int, *, controller: str = "improved") -> np.ndarray:
-    """Compute time of ``cycles`` control cycles (after ``warmup`` ones), microseconds."""
+def cycle_times_us(n_segments: int, cycles: int, warmup: int, *, controller: str = "improved",
+                   to_goal_us: list[float] | None = None) -> np.ndarray:
+    """Compute time of ``cycles`` control cycles (after ``warmup`` ones), microseconds. ``to_goal_us``, if
+    given, receives each cycle's compute time from its start to the goals written (the command path; the
+    state publish, the shape estimate and the load observer come after it)."""
     config = arm_config(n_segments, controller)
     geometry = config.geometry
     timer = _DeviceTimer()
@@ -196,6 +203,8 @@ def cycle_times_us(n_segments: int, cycles: int, warmup: int, *, controller: str
             elapsed = clock() - t0 - timer.ns
             if k >= warmup:
                 out[k - warmup] = elapsed / 1e3
+                if to_goal_us is not None:
+                    to_goal_us.append((servos.written_ns - t0 - servos.device_ns_at_write) / 1e3)
         if not node.safety.active or node.writes - writes < total:
             raise RuntimeError(f"bench node stopped controlling: {node.safety.mode} {node.safety.causes}")
     finally:
@@ -211,13 +220,16 @@ def cycle_figures(quick: bool = False, cycles: int | None = None) -> dict:
     warmup = min(warmup, cycles)
     p50: dict[str, float] = {}
     p99: dict[str, float] = {}
+    to_goal: list[float] = []
     for n in SEGMENTS:
-        us = cycle_times_us(n, cycles, warmup)
+        us = cycle_times_us(n, cycles, warmup, to_goal_us=to_goal if n == 3 else None)
         p50[str(n)] = float(np.median(us))
         p99[str(n)] = float(np.percentile(us, 99))
     paper = cycle_times_us(3, cycles, warmup, controller="paper")
     return {"cycle_us_p50": p50, "cycle_us_p99": p99, "cycle_paper_us_p50_3": float(np.median(paper)),
-            "cycle_paper_us_p99_3": float(np.percentile(paper, 99)), "cycles": cycles}
+            "cycle_paper_us_p99_3": float(np.percentile(paper, 99)), "cycles": cycles,
+            "cycle_to_goal_us_p50_3": float(np.median(to_goal)),
+            "cycle_to_goal_us_p99_3": float(np.percentile(to_goal, 99))}
 
 
 # -- end to end over Zenoh, real processes -------------------------------------------------------------------
@@ -481,6 +493,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'segments':>9}{'p50 us':>10}{'p99 us':>10}")
     for k in SEGMENTS:
         print(f"{k:>9}{figures['cycle_us_p50'][str(k)]:>10.1f}{figures['cycle_us_p99'][str(k)]:>10.1f}")
+    print(f"3 segments, batch in to goals written: p50 {figures['cycle_to_goal_us_p50_3']:.1f} us, "
+          f"p99 {figures['cycle_to_goal_us_p99_3']:.1f} us")
     print(f"paper controller, 3 segments: p50 {figures['cycle_paper_us_p50_3']:.1f} us, "
           f"p99 {figures['cycle_paper_us_p99_3']:.1f} us")
     if "e2e_duration_s" in figures:

@@ -214,10 +214,13 @@ def cycle_times_us(n_segments: int, cycles: int, warmup: int, *, controller: str
 
 
 def cycle_figures(quick: bool = False, cycles: int | None = None) -> dict:
-    """Control-cycle compute time per segment count over ``cycles`` cycles (default 1000 quick, 10^4)."""
-    default_cycles, warmup = (1_000, 200) if quick else (10_000, 1_000)
+    """Control-cycle compute time per segment count over ``cycles`` cycles (default 1000 quick, 10^4), after
+    as many warm-up cycles, up to 2000: a node that has run for a while, as the topside does. After 200 only,
+    the first arm size measured paid for the process's own warm-up: 3 segments p99 1261 us against 818-846
+    us in the next runs of the same process (command path 575 against 345 us, yardstick 40 ms)."""
+    default_cycles = 1_000 if quick else 10_000
     cycles = cycles or default_cycles
-    warmup = min(warmup, cycles)
+    warmup = min(cycles, 2_000)
     p50: dict[str, float] = {}
     p99: dict[str, float] = {}
     to_goal: list[float] = []

@@ -175,32 +175,6 @@ def test_a_tendon_without_tension_that_the_model_has_stretched_is_reported_broke
     assert [c for _, c, _ in res.events if c.startswith("tendon_broken")] == ["tendon_broken_cleared"]
 
 
-def test_a_slack_tendon_the_model_has_stretched_is_not_reeled_in_and_is_reported_broken_after_a_while():
-    sup, lim = _supervisor(broken_after_m=0.02, take_up_max_m=0.008, broken_suspect_s=0.5)
-    l = np.zeros(4)
-    tensions = np.array([0.0, 5.0, 5.0, 5.0])
-    wants_shorter = np.array([-0.001, 0.0, 0.0, 0.0])
-    # Stretched 5 mm by the model: slack, taken up (the law's pull and the take-up both shorten it).
-    res = sup.apply(l, wants_shorter, tensions, expected_stretch_m=np.array([0.005, 0.001, 0.001, 0.001]))
-    assert res.l_cmd[0] < -0.001 and not res.saturated[0]
-    # Stretched 10 mm by the model and still nothing: not shortened further, and the law is told (anti-windup).
-    stretched = np.array([0.010, 0.001, 0.001, 0.001])
-    res = sup.apply(l, wants_shorter, tensions, expected_stretch_m=stretched)
-    assert res.l_cmd[0] == 0.0 and res.saturated[0]
-    # Paying it out is still allowed (less the take-up's 1 mm at alpha 1 mm/N).
-    res = sup.apply(l, -3 * wants_shorter, tensions, expected_stretch_m=stretched)
-    assert res.l_cmd[0] == pytest.approx(0.002)
-    assert not sup.broken.any()
-    # Held so for broken_suspect_s (0.5 s at 20 ms per cycle, counting the two cycles above): broken.
-    codes = []
-    for _ in range(20):  # 0.44 s
-        codes += [c for _, c, _ in sup.apply(l, l, tensions, expected_stretch_m=stretched).events]
-    assert "tendon_broken" not in codes
-    for _ in range(5):  # 0.54 s
-        codes += [c for _, c, _ in sup.apply(l, l, tensions, expected_stretch_m=stretched).events]
-    assert codes.count("tendon_broken") == 1 and sup.broken.tolist() == [True, False, False, False]
-
-
 def test_a_mended_tendon_is_watched_afresh_from_where_it_is_rearmed():
     sup, lim = _supervisor(broken_after_m=0.01)
     l = np.zeros(4)

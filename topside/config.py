@@ -139,13 +139,6 @@ class LimitsConfig:
     broken_after_m: float = 0.02
     """... while the nominal model has it stretched by more than this is reported slack or broken (the
     margin covers what the model leaves out: routing offsets, tendon stretch)."""
-    take_up_max_m: float = 0.008
-    """A tendon reading below ``tau_min`` is shortened (by the law or the slack take-up) only while the nominal
-    model has it stretched by less than this: one that does not pull back although it should is not reeled in
-    further while it waits to be reported broken (on the bead twin a cut tendon was reeled in 14 mm before
-    the break was reported, and re-tied, that length was 77 N of stretch at once) ..."""
-    broken_suspect_s: float = 0.5
-    """... and one held so, reading below ``tau_broken``, for this long is reported slack or broken too."""
     step_max_m: float = 0.002
     """Largest tendon length change per control cycle."""
     travel_max_m: float = 0.06
@@ -294,9 +287,6 @@ class TopsideConfig:
                "needs 0 <= tau_min_N < tau_warn_N <= tau_max_N")
         _check(0 < lim.theta_max_deg <= 180, "limits.theta_max_deg", "must be in (0, 180]")
         _check(lim.step_max_m > 0 and lim.travel_max_m > 0, "limits", "step_max_m and travel_max_m must be > 0")
-        _check(0 < lim.take_up_max_m <= lim.broken_after_m, "limits.take_up_max_m",
-               "must be in (0, broken_after_m]")
-        _check(lim.broken_suspect_s > 0, "limits.broken_suspect_s", "must be > 0")
         _check(self.safety.imu_stale_s > 0, "safety.imu_stale_s", "must be > 0")
         return self
 

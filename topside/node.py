@@ -286,7 +286,7 @@ class TopsideNode:
             return
         self._control_faults = 0
         path = (self.geometry.tendon_lengths(self.q) - self._rest_lengths).reshape(-1)
-        result = self.supervisor.apply(hw.l_cmd, proposed, hw.tensions, expected_stretch_m=path - hw.l_cmd, dt_s=dt)
+        result = self.supervisor.apply(hw.l_cmd, proposed, hw.tensions, expected_stretch_m=path - hw.l_cmd)
         self.controller.note_saturation(result.saturated)
         for level, code, text in result.events:
             self.reporter.event(level, code, text, now_s=now_s)

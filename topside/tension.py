@@ -8,13 +8,9 @@ the command that may be sent (ros2_control keeps limits in their own component; 
 2. ``tau_max`` is never exceeded: a tendon at or above ``tau_warn`` may not be shortened further, one
    above ``tau_max`` is paid out in proportion to the excess;
 3. the per-cycle step and the travel from the zeroed length are bounded;
-4. a tendon below ``tau_min`` that the nominal model has stretched by more than ``take_up_max_m`` is not
-   shortened further: it should pull and does not, and reeling it in would only store stretch that a
-   re-tied tendon pulls at once;
-5. a tendon that reads below ``tau_broken`` although the nominal model says it is stretched by more than
+4. a tendon that reads below ``tau_broken`` although the nominal model says it is stretched by more than
    ``broken_after_m`` (its path at the estimated configuration is that much longer than the length paid
-   out), or by more than ``take_up_max_m`` for ``broken_suspect_s``, is reported slack or broken: it should
-   pull, and it does not.
+   out) is reported slack or broken: it should pull, and it does not.
 
 Alarms are edge-triggered: each condition reports once when it starts and once when it clears.
 """
@@ -54,31 +50,26 @@ class TensionSupervisor:
         """The nominal model's stretch of each tendon at the last check."""
         self._rearmed_at_m = np.zeros(n_tendons)
         """Per tendon, the stretch it was re-armed at (0: watched from the zero)."""
-        self._suspect_s = np.zeros(n_tendons)
-        """Per tendon, how long it has read nothing although the model has it past ``take_up_max_m``."""
 
     def reset(self) -> None:
         """Forget every tendon condition (a new zero)."""
         self.broken[:] = False
         self._warn[:] = self._alarm[:] = self._slack[:] = False
         self._rearmed_at_m[:] = 0.0
-        self._suspect_s[:] = 0.0
 
     def rearm(self) -> None:
         """Watch the tendons reported broken afresh (the operator has mended them): each is broken again only
         once the slack take-up has reeled it in ``broken_after_m`` past where it is now and it still reads
-        nothing. A mended tendon is tied snug, so the nominal model, which saw the arm sag while it was cut,
-        may have it stretched by more than ``broken_after_m`` already; watched from the zero, it would be
-        reported broken again at once and never taken up."""
+        nothing. A mended tendon may read nothing at first (tied snug by hand), while the nominal model, which
+        saw the arm sag while it was cut, has it stretched by more than ``broken_after_m`` already; watched
+        from the zero, it would be reported broken again at once and never taken up."""
         self._rearmed_at_m[self.broken] = np.maximum(self._stretch_m[self.broken], 0.0)
-        self._suspect_s[self.broken] = 0.0
         self.broken[:] = False
 
     def apply(self, l_prev: np.ndarray, l_proposed: np.ndarray, tensions_N: np.ndarray,
-              expected_stretch_m: np.ndarray | None = None, dt_s: float = 0.02) -> SupervisionResult:
+              expected_stretch_m: np.ndarray | None = None) -> SupervisionResult:
         """Limit ``l_proposed``; ``expected_stretch_m`` (per tendon, from the nominal model at the estimated
-        configuration) enables the take-up bound and the broken-tendon check; ``dt_s`` is the time since the
-        last call."""
+        configuration) enables the broken-tendon check."""
         lim = self.limits
         tau = np.asarray(tensions_N, dtype=float)
         delta = np.subtract(l_proposed, l_prev, dtype=float)
@@ -86,11 +77,6 @@ class TensionSupervisor:
         slack = tau < lim.tau_min_N
         if slack.any():
             delta[slack] -= self.alpha * (lim.tau_min_N - tau[slack])
-        suspect = None
-        if expected_stretch_m is not None:
-            suspect = slack & (np.asarray(expected_stretch_m, dtype=float) - self._rearmed_at_m > lim.take_up_max_m)
-            if suspect.any():
-                np.maximum(delta, 0.0, out=delta, where=suspect)
         high = tau >= lim.tau_warn_N
         over = tau > lim.tau_max_N
         if high.any():
@@ -105,8 +91,6 @@ class TensionSupervisor:
             saturated = ~(np.abs(diff) <= 1e-12) & ~slack
         else:
             saturated = ~np.isclose(l_cmd - l_prev, original, rtol=0.0, atol=1e-12) & ~slack
-        if suspect is not None:
-            saturated |= suspect & (original < 0.0)  # the law wanted it shorter: its integral must not wind up
         events: list[tuple[str, str, str]] = []
         # Reported conditions clear only past a hysteresis band, so a tension hovering at a level does not
         # chatter events (the limits above act without hysteresis).
@@ -128,10 +112,7 @@ class TensionSupervisor:
             stretch = np.asarray(expected_stretch_m, dtype=float) - (l_cmd - l_prev)
             self._stretch_m[:] = stretch
             self._rearmed_at_m[tau >= lim.tau_min_N] = 0.0  # pulling again: watched from the zero
-            dead = tau < lim.tau_broken_N
-            self._suspect_s = np.where(dead & suspect, self._suspect_s + dt_s, 0.0)
-            broken_now = dead & ((stretch - self._rearmed_at_m > lim.broken_after_m)
-                                 | (self._suspect_s >= lim.broken_suspect_s))
+            broken_now = (tau < lim.tau_broken_N) & (stretch - self._rearmed_at_m > lim.broken_after_m)
             self._edges(events, broken_now, self.broken, "error", "tendon_broken",
                         lambda i: f"tendon {i} reads {tau[i]:.2f} N although the model has it stretched "
                                   f"{stretch[i] * 1e3:.0f} mm: slack or broken",

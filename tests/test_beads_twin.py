@@ -72,12 +72,13 @@ def test_twin_node_publishes_the_true_backbone(model):
 
 
 
-def test_on_the_bead_twin_a_cut_tendon_is_reported_within_1_5_s_and_its_repair_stays_below_tau_max():
+def test_on_the_bead_twin_a_cut_tendon_is_given_back_what_the_law_reeled_in_before_it_is_re_seated():
     """Tendon 4 cut at a bent posture, held 2 s after the HOLD, re-seated and run again (the soak's
-    tendon_break). Until the break is reported the law reels the cut tendon in (14.2 mm, 1.2 s); re-seated at
-    its original length, that length and the arm's sag while it was cut become stretch at once: 116 N of true
-    tension, measured, against tau_max 130 N (a soak saw 132 and 156 N after longer detections:
-    docs/EXPERIMENTS.md)."""
+    tendon_break). Until the break is reported (1.2 s) the law reels the cut tendon in (to -14.2 mm); the twin
+    re-seats it at its original length, so whatever was reeled in, and the arm's sag while it was cut, become
+    stretch at once. Reported broken, its servo is paid back to where the tendon began to read nothing
+    (-9.1 mm): peak true tension 87.5 N, measured; 116 N without (a soak saw 132 and 156 N after longer
+    detections: docs/EXPERIMENTS.md). Tendons 5 and 7 the same way: 27 and 28 N, against 113 and 96."""
     with LockstepSystem(TopsideConfig(), Plant()) as system:
         system.run_for(3.0)
         system.goto_config(np.radians([-90, 40, -45, 10, -90, 35]).reshape(3, 2))
@@ -99,4 +100,4 @@ def test_on_the_bead_twin_a_cut_tendon_is_reported_within_1_5_s_and_its_repair_s
             system.run_for(0.01)
             peak = max(peak, float(system.twin.tensions_N().max()))
         assert system.topside.safety.mode == "ACTIVE"
-        assert peak < TopsideConfig().limits.tau_max_N
+        assert peak < 100.0

@@ -175,6 +175,23 @@ def test_a_tendon_without_tension_that_the_model_has_stretched_is_reported_broke
     assert [c for _, c, _ in res.events if c.startswith("tendon_broken")] == ["tendon_broken_cleared"]
 
 
+def test_a_broken_tendon_is_paid_back_to_where_it_began_to_read_nothing():
+    sup, lim = _supervisor(broken_after_m=0.01)
+    stretch = np.array([0.005, 0.001, 0.001, 0.001])
+    l = np.array([-0.002, 0.0, 0.0, 0.0])
+    sup.apply(l, l, np.full(4, 5.0), expected_stretch_m=stretch)
+    # Cut: it reads nothing from here on, and the law reels it in 6 mm more before the break is reported.
+    reeled = l.copy()
+    for step in range(6):
+        before, reeled = reeled, reeled - [0.001, 0.0, 0.0, 0.0]
+        reeled = sup.apply(before, reeled, np.array([0.0, 5.0, 5.0, 5.0]),
+                           expected_stretch_m=stretch + [0.002 * step, 0, 0, 0]).l_cmd
+    assert sup.broken.tolist() == [True, False, False, False]
+    np.testing.assert_allclose(sup.paid_back(reeled), [-0.002, 0.0, 0.0, 0.0])
+    # Never shortened by it, and an intact tendon is left alone.
+    np.testing.assert_allclose(sup.paid_back(np.array([0.003, -0.004, 0.0, 0.0])), [0.003, -0.004, 0.0, 0.0])
+
+
 def test_a_mended_tendon_is_watched_afresh_from_where_it_is_rearmed():
     sup, lim = _supervisor(broken_after_m=0.01)
     l = np.zeros(4)

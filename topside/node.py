@@ -293,6 +293,11 @@ class TopsideNode:
         if np.any(self.supervisor.broken):
             broken = np.flatnonzero(self.supervisor.broken).tolist()
             self.reporter.set_cause("tendon_broken", f"tendons {broken} slack or broken", now_s)
+            # The arm holds; only the broken tendons' servos give back what the law reeled in while they read
+            # nothing (TensionSupervisor.paid_back): that moves no part of the arm.
+            held = self.supervisor.paid_back(hw.l_cmd)
+            if not np.array_equal(held, hw.l_cmd):
+                self._write(held, now_s)
             return
         self.reporter.clear_cause("tendon_broken", now_s)
         self._write(result.l_cmd, now_s)

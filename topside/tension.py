@@ -50,12 +50,25 @@ class TensionSupervisor:
         """The nominal model's stretch of each tendon at the last check."""
         self._rearmed_at_m = np.zeros(n_tendons)
         """Per tendon, the stretch it was re-armed at (0: watched from the zero)."""
+        self._dead_at_m = np.full(n_tendons, np.nan)
+        """Per tendon reading below ``tau_broken``: its length command when it began to (NaN otherwise)."""
 
     def reset(self) -> None:
         """Forget every tendon condition (a new zero)."""
         self.broken[:] = False
         self._warn[:] = self._alarm[:] = self._slack[:] = False
         self._rearmed_at_m[:] = 0.0
+        self._dead_at_m[:] = np.nan
+
+    def paid_back(self, l_cmd: np.ndarray) -> np.ndarray:
+        """``l_cmd`` with each tendon reported broken back at the length it had when it began to read nothing,
+        if that is longer: what the law reeled in on a tendon that pulled nothing back. It moves no part of
+        the arm (the tendon carries nothing), and a tendon re-seated at its old length does not start
+        stretched by it (on the bead twin: 14 mm, 116 N at the re-seat)."""
+        out = np.array(l_cmd, dtype=float)
+        back = self.broken & np.isfinite(self._dead_at_m)
+        out[back] = np.maximum(out[back], self._dead_at_m[back])
+        return out
 
     def rearm(self) -> None:
         """Watch the tendons reported broken afresh (the operator has mended them): each is broken again only
@@ -112,7 +125,11 @@ class TensionSupervisor:
             stretch = np.asarray(expected_stretch_m, dtype=float) - (l_cmd - l_prev)
             self._stretch_m[:] = stretch
             self._rearmed_at_m[tau >= lim.tau_min_N] = 0.0  # pulling again: watched from the zero
-            broken_now = (tau < lim.tau_broken_N) & (stretch - self._rearmed_at_m > lim.broken_after_m)
+            dead = tau < lim.tau_broken_N
+            self._dead_at_m[~dead] = np.nan
+            began = dead & np.isnan(self._dead_at_m)
+            self._dead_at_m[began] = np.asarray(l_prev, dtype=float)[began]
+            broken_now = dead & (stretch - self._rearmed_at_m > lim.broken_after_m)
             self._edges(events, broken_now, self.broken, "error", "tendon_broken",
                         lambda i: f"tendon {i} reads {tau[i]:.2f} N although the model has it stretched "
                                   f"{stretch[i] * 1e3:.0f} mm: slack or broken",

@@ -152,6 +152,8 @@ def feedforward_oracle(plant, controller: str = "improved", mass_kg: float = LOC
         system.run_for(ORACLE_HOLD_S)
         loaded = {i: system.servo_bus.read_register(i, "goal_position") for i in ids}
         held_loaded = _deviation_deg(system, q_d)
+        # A hold that ended in HOLD (a safety cause) did not hold the load: its goals are no bound.
+        hold_mode, hold_causes = system.topside.safety.mode, sorted(system.topside.safety.causes)
         quantum_loaded = _slip_quantum_deg(system)
         system.sim_command("payload", mass_kg=0.0)
         system.run_for(ORACLE_HOLD_S)
@@ -164,6 +166,7 @@ def feedforward_oracle(plant, controller: str = "improved", mass_kg: float = LOC
             "kappa_max_deviation_deg": kappa.max(axis=0).tolist(),
             "at_s": [float(t[j]) for j in dev.argmax(axis=0)],
             "held_under_load_deg": held_loaded.tolist(),
+            "hold_mode": hold_mode, "hold_causes": hold_causes,
             "slip_quantum_deg": None if quantum_loaded is None else {
                 "unloaded": quantum_unloaded, "loaded": quantum_loaded,
                 "loaded_as_phi": _as_phi_deg(quantum_loaded, q_d[:, 1])},

@@ -175,6 +175,8 @@ def _run_markdown(run: dict) -> list[str]:
         if "kappa_max_deviation_deg" in d:
             segs = [f"segment {i + 1}" for i in range(len(d["kappa_max_deviation_deg"]))]
             oracle_k = d.get("oracle_kappa_max_deviation_deg")
+            held = (d.get("feedforward_oracle") or {}).get("hold_mode", "ACTIVE")
+            oracle_note = "" if held == "ACTIVE" else f", no bound: its hold ended in {held}"
             lines += ["The same on the curvature vector, |k - k_d| per segment (phi is ill-conditioned where theta_d "
                       "is small):", "",
                       "| curvature vector | " + " | ".join(segs) + " |", "|---" * (len(segs) + 1) + "|",
@@ -183,8 +185,8 @@ def _run_markdown(run: dict) -> list[str]:
                                                               for v in d["kappa_recovery_s"]) + " |",
                       "| residual, RMS of last 5 s (deg) | " + " | ".join(_f(v) for v in d["kappa_residual_deg"])
                       + " |",
-                      *(["| feed-forward oracle, max deviation (deg) | " + " | ".join(_f(v) for v in oracle_k) + " |"]
-                        if oracle_k else []), "",
+                      *([f"| feed-forward oracle, max deviation (deg){oracle_note} | "
+                         + " | ".join(_f(v) for v in oracle_k) + " |"] if oracle_k else []), "",
                       "After the pushes (from each push's end), worst over pushes and segments: recovery to 1 deg "
                       + ("never" if d.get("push_kappa_recovery_s") is None else f"{d['push_kappa_recovery_s']:.1f} s")
                       + ". The topside's payload estimate 2 s after the 300 g lands: "
@@ -214,6 +216,11 @@ def _run_markdown(run: dict) -> list[str]:
                       "| feed-forward oracle | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|",
                       f"| max over {oracle['watch_s']:.0f} s (deg) | "
                       + " | ".join(_f(v) for v in oracle["max_deviation_deg"]) + " |", ""]
+            if oracle.get("hold_mode", "ACTIVE") != "ACTIVE":
+                lines += [f"**Not a bound on this run**: the oracle's hold under the load ended in "
+                          f"{oracle['hold_mode']} ({', '.join(oracle.get('hold_causes', [])) or 'no cause recorded'}), "
+                          f"{max(oracle['held_under_load_deg']):.1f} deg from the goal, so the goals it sends are not "
+                          "the loaded goals.", ""]
             quantum = oracle.get("slip_quantum_deg")
             if quantum:
                 segs = [f"segment {i + 1}" for i in range(len(quantum["loaded"]))]

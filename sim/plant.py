@@ -72,6 +72,7 @@ class Beads:
     backbone_youngs_modulus_Pa: float = 75e9
     backbone_diameter_m: float = 0.002
     hinge_stiffness_Nm_per_rad: float = 4.0
+    bead_hinge_range_deg: float = 15.0
     joint_damping_Nms_per_rad: float = 0.003
     tendon_friction_coefficient: float = 0.1
     drag_coefficient_transverse: float = 1.2
@@ -268,6 +269,11 @@ _SCHEMA: list[tuple[str, str, str, float, float, bool, str, str]] = [
     ("beads", "hinge_stiffness_Nm_per_rad", "float", 0.0, 1e3, False, "N m/rad",
      "estimate per TPU hinge between beads: with the NiTi rod a segment stiffness of 0.68 N m/rad, the mean of"
      " [mechanics] bending_stiffness_Nm_per_rad"),
+    ("beads", "bead_hinge_range_deg", "float", 0.0, 90.0, False, "deg",
+     "estimate: how far one bead tilts on its neighbour before their rims touch, either way (the paper gives no"
+     " range; 15 deg lets a segment of 8 hinges per plane bend 120 deg, three times its Table I bends); each"
+     " model hinge stops at this times the bead hinges it stands for. 0: no stops (a chain of 62 mm beads"
+     " without them snakes into a zig-zag under a 300 g load, measured: hinges at +-49 deg)"),
     ("beads", "joint_damping_Nms_per_rad", "float", 0.0, 1e3, False, "N m s/rad",
      "estimate: viscous loss in each TPU hinge, well below the water's drag on the arm"),
     ("beads", "tendon_friction_coefficient", "float", 0.0, 2.0, False, "-",

@@ -101,3 +101,25 @@ def test_on_the_bead_twin_a_cut_tendon_is_given_back_what_the_law_reeled_in_befo
             peak = max(peak, float(system.twin.tensions_N().max()))
         assert system.topside.safety.mode == "ACTIVE"
         assert peak < 100.0
+
+
+@pytest.mark.parametrize("range_deg", [15.0, 0.0])
+def test_under_300_g_the_bead_stops_keep_the_chain_from_snaking(range_deg):
+    """The disturbance posture held by the improved law, then 300 g at the tip. Without stops the tendons'
+    pull snakes segment 1 into a zig-zag its tip IMU does not see (hinges measured at +-49 deg); with the
+    beads' 15 deg each (20 deg per model hinge: 8 bead hinges per plane over 6 links) every hinge stays within
+    its stop."""
+    plant = Plant.from_dict({"beads": {"bead_hinge_range_deg": range_deg}})
+    with LockstepSystem(TopsideConfig(), plant) as system:
+        system.run_for(3.0)
+        system.goto_config(np.radians([-90, 40, -90, 10, -90, 35]).reshape(3, 2))
+        system.run_for(15.0)
+        system.sim_command("payload", mass_kg=0.3)
+        worst = 0.0
+        for _ in range(30):
+            system.run_for(0.5)
+            worst = max(worst, float(np.degrees(np.abs(system.twin.mechanics.data.qpos)).max()))
+    if range_deg > 0.0:
+        assert worst < 20.0 + 1.0  # MuJoCo's soft limit lets a stop give a little
+    else:
+        assert worst > 30.0

@@ -111,6 +111,7 @@ def arm_design(p: BeadArmParams) -> tuple[ChainDesign, ArmLayout]:
         joint_stiffness_Nm_per_rad=stiffness,
         joint_damping_Nms_per_rad=np.full(len(joints), p.joint_damping_Nms_per_rad),
         joint_armature_kg_m2=armature,
+        joint_range_rad=_joint_range_rad(p),
         gravity_m_s2=(0.0, 0.0, 0.0),
         timestep_s=p.timestep_s,
         radius_m=radius,
@@ -131,3 +132,13 @@ def arm_design(p: BeadArmParams) -> tuple[ChainDesign, ArmLayout]:
         tendon_site_count=np.array([len(t.sites) for t in tendons]),
     )
     return design, layout
+
+
+def _joint_range_rad(p) -> float:
+    """Each model hinge's stop: the bead hinges it stands for (per bending plane, ``beads_per_segment / 2`` per
+    segment) times one bead's range. Example: 16 beads, 6 links of x-y pairs, 15 deg -> 8 / 6 x 15 = 20 deg."""
+    if p.bead_hinge_range_deg <= 0.0:
+        return 0.0
+    per_plane = p.links_per_segment if p.joints == "pairs" else max(p.links_per_segment / 2.0, 1.0)
+    return math.radians(p.bead_hinge_range_deg * (p.beads_per_segment / 2.0) / per_plane)
+

@@ -31,6 +31,7 @@ def params_from_plant(plant: Plant) -> BeadArmParams:
         backbone_youngs_modulus_Pa=b.backbone_youngs_modulus_Pa,
         backbone_diameter_m=b.backbone_diameter_m,
         hinge_stiffness_Nm_per_rad=b.hinge_stiffness_Nm_per_rad,
+        bead_hinge_range_deg=b.bead_hinge_range_deg,
         joint_damping_Nms_per_rad=b.joint_damping_Nms_per_rad,
         tendon_stiffness_N_per_m=m.tendon_stiffness_N_per_m,
         tendon_friction_coefficient=b.tendon_friction_coefficient,

@@ -1,16 +1,17 @@
 """The MJCF generator: a ``ChainDesign`` (links, joints, tendons, drives) becomes a MuJoCo model string.
 
 The model is always built here, in code, from one design; nothing edits the XML by hand. Conventions (MuJoCo
-XML reference, mujoco.readthedocs.io/en/stable/XMLreference.html): SI units, radians; a fixed body ``base``
-at the world origin, the backbone along its +z; body ``link{k}`` has its frame at its proximal node, z along
-the backbone, nested in ``link{k-1}``; its hinges (``j{k}{axis}``) sit at that node. Contacts are disabled
-(the beads touch only through their hinges, which the joints model), and so is the constraint solver (the
-model has no contacts, limits or equalities). With tendons: a site per link on each tendon's path
-(``t{i}_{k}``); with ``spatial_tendons`` also a spatial tendon ``tendon{i}`` from the base site to its last
-link and, if a drive stiffness is given, a pull-only position actuator ``drive{i}`` (force
-``-k max(0, length - ctrl)``, ``ctrl`` the drive length). Without them the sites alone are written, for a
-runtime that computes the tendons itself from the sites (``sim.beads.tendons``). With ``velocity_sensors``
-a ``framelinvel`` sensor per link gives the velocity of its centre of mass (world frame) in ``sensordata``,
+XML reference, mujoco.readthedocs.io/en/stable/XMLreference.html): SI units, radians; a fixed body ``base`` at
+the world origin, the backbone along its +z; body ``link{k}`` has its frame at its proximal node, z along the
+backbone, nested in ``link{k-1}``; its hinges (``j{k}{axis}``) sit at that node. Contacts are disabled (the
+beads touch only through their hinges, which the joints model). With ``joint_range_rad`` each bending hinge
+has a limit (the bead rims touching) and MuJoCo's constraint solver runs for those limits alone; without it
+the solver is disabled too (the model then has no contacts, limits or equalities). With tendons: a site per
+link on each tendon's path (``t{i}_{k}``); with ``spatial_tendons`` also a spatial tendon ``tendon{i}`` from
+the base site to its last link and, if a drive stiffness is given, a pull-only position actuator ``drive{i}``
+(force ``-k max(0, length - ctrl)``, ``ctrl`` the drive length). Without them the sites alone are written, for
+a runtime that computes the tendons itself from the sites (``sim.beads.tendons``). With ``velocity_sensors`` a
+``framelinvel`` sensor per link gives the velocity of its centre of mass (world frame) in ``sensordata``,
 three values per link, computed by MuJoCo in ``mj_step1``. An optional massless body ``payload`` at the last
 link's tip carries a payload (its mass is set at run time).
 """
@@ -61,6 +62,8 @@ class ChainDesign:
     payload_body: bool = False
     spatial_tendons: bool = True
     velocity_sensors: bool = False
+    joint_range_rad: float = 0.0
+    """Each hinge's stop (rad, either way): the beads touching. 0: no stops (and no constraint solver)."""
 
 
 def _vec(values) -> str:
@@ -81,13 +84,16 @@ def build_mjcf(design: ChainDesign, name: str = "bead_chain") -> str:
                               design.joint_armature_kg_m2, strict=True):
         joints_by_link.setdefault(joint.link, []).append(
             f'<joint name="j{joint.link}{joint.axis}" type="hinge" axis="{_vec(joint.axis_vector)}" '
-            f'stiffness="{k:.17g}" damping="{c:.17g}" armature="{a:.17g}"/>')
+            f'stiffness="{k:.17g}" damping="{c:.17g}" armature="{a:.17g}"'
+            + (f' range="{-design.joint_range_rad:.17g} {design.joint_range_rad:.17g}"'
+               if design.joint_range_rad > 0.0 and joint.axis != "z" else "") + '/>')
 
     lines = [
         f'<mujoco model="{name}">',
         '  <compiler angle="radian" autolimits="true"/>',
         f'  <option timestep="{design.timestep_s:.17g}" gravity="{_vec(design.gravity_m_s2)}" '
         'integrator="implicitfast">',
+        '    <flag contact="disable"/>' if design.joint_range_rad > 0.0 else
         '    <flag contact="disable" constraint="disable"/>',
         '  </option>',
         '  <worldbody>',

@@ -62,6 +62,7 @@ class BeadArmParams:
     # Estimate per TPU hinge: segment stiffness 0.68 N m/rad, the mean of the PCC plant's estimates (0.9, 0.6,
     # 0.45). With 2.0 the upright arm's wet weight (1.14 N/m) would pass its self-buckling load 7.84 EI / L^3.
     hinge_stiffness_Nm_per_rad: float = 4.0
+    bead_hinge_range_deg: float = 15.0  # estimate: each bead's tilt on its neighbour before the rims touch
     joint_damping_Nms_per_rad: float = 0.003  # estimate: TPU hysteresis, below the water's drag
     # tendons (paper: 4 per segment, each to one XM430 servo through a Bowden cable)
     tendon_diameter_m: float = 0.0005  # estimate: braided UHMWPE line

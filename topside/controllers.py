@@ -21,6 +21,7 @@ import numpy as np
 
 from pcc.geometry import ArmGeometry, to_kappa
 from topside.config import ControlConfig, LimitsConfig, NominalModelConfig
+from topside.small_arrays import clip, row_norms
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
@@ -165,7 +166,7 @@ class ImprovedController(Controller):
         if self._k_ref is None or rate <= 0.0:
             self._k_ref = k.copy() if rate > 0.0 else k_goal.copy()
         step = k_goal - self._k_ref
-        norms = _norms(step)
+        norms = row_norms(step)
         limit = rate * dt_s
         scale = np.where(norms > limit, limit / np.maximum(norms, 1e-12), 1.0)
         self._k_ref = self._k_ref + step * scale[:, None]
@@ -197,25 +198,25 @@ class ImprovedController(Controller):
         else:
             self._error_f += (dt_s / (c.error_filter_s + dt_s)) * (error - self._error_f)
             if c.error_bypass_deg > 0.0:
-                jump = _norms((error - self._error_f).reshape(-1, 2)) > math.radians(c.error_bypass_deg)
+                jump = row_norms((error - self._error_f).reshape(-1, 2)) > math.radians(c.error_bypass_deg)
                 self._error_f[jump.repeat(2)] = error[jump.repeat(2)]
         error = self._error_f
         # The dead band shrinks for a gently bent segment (theta_d below 20 deg): there a curvature error is a
         # large phi error, and such a segment carries little tendon load, so little stiction to hunt on.
-        theta_d = _norms(k_d)
-        band = math.radians(c.integral_deadband_deg) * _clip(theta_d / math.radians(20.0), 0.25, 1.0)
-        seg_err = _norms(error.reshape(-1, 2))
+        theta_d = row_norms(k_d)
+        band = math.radians(c.integral_deadband_deg) * clip(theta_d / math.radians(20.0), 0.25, 1.0)
+        seg_err = row_norms(error.reshape(-1, 2))
         # The integrator's input saturates at integral_zone: a large error (the servos still slewing to a new
         # goal) is the feed-forward's and the P term's job, and integrating all of it would wind up and
         # overshoot; a lasting one (a payload) is still integrated away, at a bounded rate.
         zone = math.radians(c.integral_zone_deg)
-        scale = (_clip(seg_err - band, 0.0, zone) / np.maximum(seg_err, 1e-12)).repeat(2)
+        scale = (clip(seg_err - band, 0.0, zone) / np.maximum(seg_err, 1e-12)).repeat(2)
         # Anti-windup on saturation: a segment whose tendons a limit cut last cycle integrates no further.
         scale[self.saturated.reshape(self.geometry.n_segments, -1).any(axis=1).repeat(2)] = 0.0
         self._integral_k += c.ki_per_s * dt_s * error * scale
         # Anti-windup: bound each segment's integral curvature vector.
         per_seg = self._integral_k.reshape(-1, 2)
-        norms = _norms(per_seg)
+        norms = row_norms(per_seg)
         over = norms > self._integral_limit_k
         if np.any(over):
             per_seg[over] *= (self._integral_limit_k / norms[over])[:, None]
@@ -240,22 +241,11 @@ class ImprovedController(Controller):
         shift = c.pretension_gain_m_per_N_s * dt_s * (target - t.min(axis=1))
         near_max = t.max(axis=1) > self.limits.tau_warn_N
         shift = np.where(near_max, -abs(c.pretension_gain_m_per_N_s * dt_s * 2.0), shift)
-        self._common_m = _clip(self._common_m + shift, -self.limits.travel_max_m, self.limits.travel_max_m)
+        self._common_m = clip(self._common_m + shift, -self.limits.travel_max_m, self.limits.travel_max_m)
         pattern = np.minimum(t, np.roll(t, n_t // 2, axis=1)) if self._least else t
         self._balance_m += c.pretension_gain_m_per_N_s * dt_s * (pattern @ self._balance.T)
-        _clip(self._balance_m, -self.limits.travel_max_m, self.limits.travel_max_m, out=self._balance_m)
+        clip(self._balance_m, -self.limits.travel_max_m, self.limits.travel_max_m, out=self._balance_m)
         return command - np.repeat(self._common_m, n_t) + self._balance_m.reshape(-1)
-
-
-def _norms(x: np.ndarray) -> np.ndarray:
-    """Row norms of an (n, 2) array: ``np.linalg.norm(x, axis=1)``, the same bits, without its overhead (this
-    runs a few times per control cycle on three rows)."""
-    return np.sqrt(x[:, 0] * x[:, 0] + x[:, 1] * x[:, 1])
-
-
-def _clip(x: np.ndarray, lo: float, hi: float, out: np.ndarray | None = None) -> np.ndarray:
-    """``np.clip`` on floats, the same bits, without its dispatch overhead."""
-    return np.minimum(np.maximum(x, lo, out=out), hi, out=out)
 
 
 CONTROLLERS = {"paper": PaperController, "improved": ImprovedController}

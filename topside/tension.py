@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from topside.config import LimitsConfig
+from topside.small_arrays import clip
 
 
 @dataclass
@@ -96,9 +97,9 @@ class TensionSupervisor:
             np.maximum(delta, 0.0, out=delta, where=high)
         if over.any():
             np.maximum(delta, self.pay_out_gain * (tau - lim.tau_max_N), out=delta, where=over)
-        np.minimum(np.maximum(delta, -lim.step_max_m, out=delta), lim.step_max_m, out=delta)  # np.clip, faster
+        clip(delta, -lim.step_max_m, lim.step_max_m, out=delta)
         l_cmd = l_prev + delta
-        np.minimum(np.maximum(l_cmd, -lim.travel_max_m, out=l_cmd), lim.travel_max_m, out=l_cmd)
+        clip(l_cmd, -lim.travel_max_m, lim.travel_max_m, out=l_cmd)
         diff = (l_cmd - l_prev) - original
         if np.isfinite(diff).all():  # |a - b| <= atol, as np.isclose(rtol=0) computes it for finite values
             saturated = ~(np.abs(diff) <= 1e-12) & ~slack

@@ -177,3 +177,67 @@ def test_a_bead_twin_report_does_not_call_its_twin_pcc():
     beads = "\n".join(_differences("beads"))
     assert "PCC by construction" not in beads and "bead chain in MuJoCo" in beads
     assert "PCC by construction" in "\n".join(_differences("pcc"))
+
+
+def test_the_ablation_variants_each_switch_off_one_effect():
+    from lab.experiments.ablation import variants
+    from sim.beads.arm_model import arm_design
+    from sim.beads.from_plant import params_from_plant
+    from sim.plant import Plant
+
+    plant = Plant()
+    vs = {v.name: v.plant for v in variants(plant)}
+    assert list(vs) == ["no_wet_weight", "no_bead_friction", "no_drag", "pcc_shape"]
+
+    def wet_N(p):
+        params = params_from_plant(p)
+        _, layout = arm_design(params)
+        return 9.80665 * float(layout.dry_mass_kg.sum() - params.water_density_kg_m3 * layout.volume_m3.sum())
+
+    # The default arm weighs about 1.2 N in water; neutrally buoyant, nothing (to rounding).
+    assert wet_N(plant) > 0.5 and abs(wet_N(vs["no_wet_weight"])) < 1e-9
+    assert vs["no_bead_friction"].beads.tendon_friction_coefficient == 0.0
+    assert vs["no_drag"].beads.drag_coefficient_transverse == vs["no_drag"].beads.drag_coefficient_axial == 0.0
+    assert vs["pcc_shape"].model == "pcc" and vs["pcc_shape"].beads == plant.beads
+    # Everything else is the plant's own.
+    for name, p in vs.items():
+        assert p.geometry == plant.geometry and p.imu == plant.imu and p.servo == plant.servo, name
+    with pytest.raises(ValueError, match="bead plant"):
+        variants(pcc_plant())
+
+
+@pytest.mark.slow
+def test_an_ablated_run_reports_each_effect_beside_the_plant(tmp_path):
+    from sim.plant import Plant
+
+    out = tmp_path / "abl"
+    run("posture", "paper", plant=Plant(), plant_name="default", trials=1, dwell_s=6.0, seed=0, out=out, jobs=2,
+        postures=(0,), progress=False, ablate=True)
+    data = json.loads((out / "report.json").read_text())
+    names = [v["name"] for v in data["ablation"]["variants"]]
+    assert names == ["no_wet_weight", "no_bead_friction", "no_drag", "pcc_shape"]
+    for name in names:
+        sub = json.loads((out / "ablation" / name / "report.json").read_text())
+        assert sub["plant_model"] == ("pcc" if name == "pcc_shape" else "beads")
+        assert data["ablation"]["variants"][names.index(name)]["headline"]["paper"]["posture_worst"] == \
+            sub["posture_worst"]
+    md = (out / "report.md").read_text()
+    assert "## Each effect switched off in turn" in md
+    assert "without the arm's wet weight (gravity's net effect) (`no_wet_weight`): Table I worst" in md
+
+
+def test_ablate_refuses_a_pcc_plant_in_one_line(tmp_path, capsys):
+    import argparse
+
+    from lab.experiments.cli import add_experiment_arguments, run_experiment_command
+
+    plant = tmp_path / "pcc.toml"
+    plant.write_text('model = "pcc"\n')
+    parser = argparse.ArgumentParser()
+    parser.add_argument("-v", "--verbose", action="count", default=0)
+    add_experiment_arguments(parser)
+    args = parser.parse_args(["posture", "--plant", str(plant), "--ablate", "--out", str(tmp_path / "out")])
+    assert run_experiment_command(args) == 2
+    err = capsys.readouterr().err
+    assert "--ablate needs a bead plant" in err and err.count("\n") == 1
+    assert not (tmp_path / "out").exists()

@@ -185,7 +185,10 @@ def test_after_a_tendon_repair_control_resumes_without_slackening_the_others(byp
         system.goto_config(degrees_to_q((-90, -90, -90), (40, 10, 35)))
         system.run_for(15.0)
         system.sim_command("tendon_break", tendon=4)
-        system.run_for(2.0)
+        for _ in range(30):  # reported within 3 s (the soak's bound): 2.0-2.1 s here
+            system.run_for(0.1)
+            if system.topside.safety.mode == "HOLD":
+                break
         assert system.topside.safety.mode == "HOLD"
         system.sim_command("tendon_repair", tendon=4)
         system.run_for(0.2)

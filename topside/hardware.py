@@ -130,6 +130,15 @@ class ArmHardware:
                                 f"{currents[i]:.0f} mA (warning above {warn_mA:.0f})", now_s=now_s)
         self._current_warn = high
 
+    @property
+    def l_present(self) -> np.ndarray:
+        """The tendon length changes at the servos' last read positions (m, + pays out): where the spools
+        are, which lags ``l_cmd`` while a servo runs at its profile velocity. ``l_cmd`` until the arm is
+        zeroed and its positions read."""
+        if self.tendon_map is None or not self.positions_read:
+            return self.l_cmd
+        return self.tendon_map.length_change_from_ticks(self.motor_ticks)
+
     # -- write -----------------------------------------------------------------------------------------------
     def write(self, l_cmd: np.ndarray, now_s: float) -> bool:
         """Send tendon length changes ``l_cmd`` (m) as goal ticks; True if the bus took them."""

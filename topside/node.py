@@ -286,7 +286,9 @@ class TopsideNode:
             return
         self._control_faults = 0
         path = (self.geometry.tendon_lengths(self.q) - self._rest_lengths).reshape(-1)
-        result = self.supervisor.apply(hw.l_cmd, proposed, hw.tensions, expected_stretch_m=path - hw.l_cmd)
+        # Stretched as far as the spools have got, not as far as they were sent: a servo running at its profile
+        # velocity lags a reversal by tens of millimetres, and its tendon is slack meanwhile.
+        result = self.supervisor.apply(hw.l_cmd, proposed, hw.tensions, expected_stretch_m=path - hw.l_present)
         self.controller.note_saturation(result.saturated)
         for level, code, text in result.events:
             self.reporter.event(level, code, text, now_s=now_s)

@@ -9,8 +9,8 @@ the command that may be sent (ros2_control keeps limits in their own component; 
    above ``tau_max`` is paid out in proportion to the excess;
 3. the per-cycle step and the travel from the zeroed length are bounded;
 4. a tendon that reads below ``tau_broken`` although the nominal model says it is stretched by more than
-   ``broken_after_m`` (its path at the estimated configuration is that much longer than the length paid
-   out) is reported slack or broken: it should pull, and it does not.
+   ``broken_after_m`` (its path at the estimated configuration is that much longer than the length its
+   spool has paid out) is reported slack or broken: it should pull, and it does not.
 
 Alarms are edge-triggered: each condition reports once when it starts and once when it clears.
 """
@@ -82,8 +82,9 @@ class TensionSupervisor:
 
     def apply(self, l_prev: np.ndarray, l_proposed: np.ndarray, tensions_N: np.ndarray,
               expected_stretch_m: np.ndarray | None = None) -> SupervisionResult:
-        """Limit ``l_proposed``; ``expected_stretch_m`` (per tendon, from the nominal model at the estimated
-        configuration) enables the broken-tendon check."""
+        """Limit ``l_proposed``; ``expected_stretch_m`` (per tendon: the nominal model's path at the estimated
+        configuration less the length the spool has paid out, where it is now) enables the broken-tendon
+        check."""
         lim = self.limits
         tau = np.asarray(tensions_N, dtype=float)
         delta = np.subtract(l_proposed, l_prev, dtype=float)
@@ -123,7 +124,7 @@ class TensionSupervisor:
                     lambda i: f"tendon {i} tension back above tau_min")
         # Broken, or slack beyond recovery: no tension although the nominal model says it is stretched.
         if expected_stretch_m is not None:
-            stretch = np.asarray(expected_stretch_m, dtype=float) - (l_cmd - l_prev)
+            stretch = np.asarray(expected_stretch_m, dtype=float)
             self._stretch_m[:] = stretch
             self._rearmed_at_m[tau >= lim.tau_min_N] = 0.0  # pulling again: watched from the zero
             dead = tau < lim.tau_broken_N

@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from lab.experiments import disturbance, report
+from lab.experiments import ablation, disturbance, report
 from lab.experiments.progress import ProgressBar
 from lab.experiments.runner import EXPERIMENTS, JobSpec, default_jobs, recording_of, run_jobs
 from lab.experiments.runner_zenoh import format_status
@@ -41,6 +41,9 @@ def add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--calibrate", action="store_true",
                         help="run topside calibrate on the twin after zeroing (not counted in any window)")
+    parser.add_argument("--ablate", action="store_true",
+                        help="also run each effect of a bead plant switched off in turn (wet weight, bead friction, "
+                             "drag, the non-PCC shape) and compare them in report.md; five runs' time")
 
 
 def run_experiment_command(args: argparse.Namespace) -> int:
@@ -49,6 +52,15 @@ def run_experiment_command(args: argparse.Namespace) -> int:
     except PlantError as exc:
         print(f"topside experiment: {exc}", file=sys.stderr)
         return 2
+    if args.ablate:
+        if args.zenoh:
+            print("topside experiment: --ablate runs in lockstep only (without --zenoh)", file=sys.stderr)
+            return 2
+        try:
+            ablation.variants(plant)
+        except ValueError as exc:
+            print(f"topside experiment: {exc}", file=sys.stderr)
+            return 2
     if args.config:
         try:
             load_config(args.config)
@@ -76,7 +88,8 @@ def run_experiment_command(args: argparse.Namespace) -> int:
         result = run(args.which, args.controller, plant=plant, plant_name=args.plant or "default (sim.plant.Plant())",
                      trials=args.trials, dwell_s=args.dwell, seed=args.seed, out=Path(args.out),
                      zenoh=args.zenoh, jobs=args.jobs, postures=postures, targets=args.targets,
-                     progress=not args.no_progress, config_file=args.config, calibrate=args.calibrate)
+                     progress=not args.no_progress, config_file=args.config, calibrate=args.calibrate,
+                     ablate=args.ablate)
     except ExperimentError as exc:
         print(f"topside experiment: {exc}", file=sys.stderr)
         return 1
@@ -93,8 +106,10 @@ def run_experiment_command(args: argparse.Namespace) -> int:
 def run(which: str, controller: str, *, plant: Plant, plant_name: str, trials: int, dwell_s: float,
         seed: int | None, out: Path, zenoh: bool = False, jobs: int = 1, postures=None, targets=None,
         progress: bool = True, status=None, config_file: str | Path | None = None, calibrate: bool = False,
-        console_port: int | None = None) -> dict:
-    """Run, measure, write report.json, report.md and the figures into ``out``; return the paths and report."""
+        console_port: int | None = None, ablate: bool = False) -> dict:
+    """Run, measure, write report.json, report.md and the figures into ``out``; return the paths and report.
+    ``ablate``: then the same on each variant of :mod:`lab.experiments.ablation`, in ``out/ablation/NAME``,
+    compared in the report."""
     experiments = EXPERIMENTS if which == "all" else (which,)
     controllers = ("paper", "improved") if controller == "both" else (controller,)
     seed = plant.seed if seed is None else seed
@@ -146,6 +161,15 @@ def run(which: str, controller: str, *, plant: Plant, plant_name: str, trials: i
         full = runs[controllers[0]]
     else:
         full = {**header, "controller": "both", "runs": list(runs.values()), "comparison": report.comparison(runs)}
+    if ablate:
+        full["ablation"] = {"base": ablation.headline(full), "variants": []}
+        for v in ablation.variants(plant):
+            sub = run(which, controller, plant=v.plant, plant_name=f"{plant_name}, {v.name}", trials=trials,
+                      dwell_s=dwell_s, seed=seed, out=out / "ablation" / v.name, jobs=jobs, postures=postures,
+                      targets=targets, progress=progress, config_file=config_file, calibrate=calibrate)
+            full["ablation"]["variants"].append({"name": v.name, "switched_off": v.switched_off,
+                                                 "plant_model": v.plant.model, "wall_time_s": round(sub["wall_s"], 1),
+                                                 "headline": ablation.headline(sub["report"])})
     figures = make_figures(results, runs, out, experiments)
     json_path = report.write_json(full, out)
     md_path = report.write_markdown(full, figures, out, wall_s)

@@ -99,3 +99,12 @@ def worst(rows: list[dict]) -> dict:
                 if v is not None and v > best["value_deg"]:
                     best = {"value_deg": v, "posture": row["index"], "segment": seg + 1, "variable": var}
     return best
+
+
+def within(rows: list[dict], limit_deg: float) -> dict:
+    """How many (posture, segment) cells have their mean theta RMSE, and phi RMSE where defined, within
+    ``limit_deg``: the paper's "within 5 deg for most postures and segments". Example: ``{"count": 22, "of": 24}``."""
+    cells = [(v_phi is None or v_phi <= limit_deg) and v_theta <= limit_deg
+             for row in rows for v_phi, v_theta in zip(row["rmse_phi_deg"], row["rmse_theta_deg"], strict=True)]
+    return {"limit_deg": limit_deg, "count": sum(cells), "of": len(cells)}
+

@@ -6,7 +6,7 @@ import json
 import math
 from pathlib import Path
 
-from lab.experiments import disturbance, posture, task
+from lab.experiments import ablation, disturbance, posture, task
 
 PAPER = {
     "posture_deg": 5.0, "posture_spread_deg": (1.0, 2.0), "task_rmse_m": {"y": 0.026, "z": 0.015},
@@ -31,6 +31,7 @@ def controller_report(results: list, controller: str, header: dict) -> dict:
             out["postures"] = posture.combine(metrics)
             out["posture_worst"] = posture.worst(out["postures"])
             out["posture_mean_rmse_deg"] = _mean_rmse(out["postures"])
+            out["posture_within_paper"] = posture.within(out["postures"], PAPER["posture_deg"])
         elif exp == "task":
             out["task"] = task.combine(metrics)
         elif exp == "disturbance":
@@ -113,6 +114,8 @@ def markdown(report: dict, figures: list[Path], wall_s: float | None) -> str:
                 v = _f(v, 1)
             lines.append(f"| {k} | {v} |")
         lines.append("")
+    if report.get("ablation"):
+        lines += ablation.markdown(report["ablation"])
     lines += ["## Figures", ""] + [f"- `{p.name}`" for p in figures] + [""]
     lines += _differences(report.get("plant_model", "pcc"))
     return "\n".join(lines)
@@ -138,8 +141,11 @@ def _run_markdown(run: dict) -> list[str]:
                          + f" | {_f(max(r['rmse_kappa_deg']))} | {_f(r['rmse_tip_m'], 1, 1e3)} | "
                          f"{_f(max(est['rmse_theta_deg']))} | {_f(est['rmse_tip_vs_truth_m'], 1, 1e3)} |")
         w = run["posture_worst"]
+        n = run.get("posture_within_paper") or posture.within(run["postures"], PAPER["posture_deg"])
         lines += ["", f"Worst: {w['variable']}{w['segment']} in posture {w['posture']}: {w['value_deg']:.2f} deg; "
-                  f"mean over all postures, segments and variables {run['posture_mean_rmse_deg']:.2f} deg.", ""]
+                  f"mean over all postures, segments and variables {run['posture_mean_rmse_deg']:.2f} deg; "
+                  f"{n['count']} of {n['of']} postures and segments within {n['limit_deg']:g} deg (theta, and phi "
+                  "where defined).", ""]
     if "task" in run:
         t = run["task"]
         lines += ["### Task-space tracking, RMSE of the true tip against the target (mm)", "",
@@ -261,8 +267,9 @@ def _differences(plant_model: str = "pcc") -> list[str]:
         twin = ["- The twin is a bead chain in MuJoCo (`model = \"beads\"`): rigid links on elastic hinges, tendons "
                 "through every link with capstan friction, weight, buoyancy, drag and added mass. Its shapes are not "
                 "PCC arcs, so a PCC estimate of the tip errs by tens of millimetres under the arm's wet weight, as "
-                "on the paper's arm; the 'estimate vs true tip' rows give it. Gravity, bead friction, drag and the "
-                "non-PCC shape are each switched off in turn in docs/results/beads_paper/FINDINGS.md.",
+                "on the paper's arm; the 'estimate vs true tip' rows give it. `--ablate` runs the same with the wet "
+                "weight, the bead friction, the drag and the non-PCC shape each switched off in turn, and says "
+                "how much of each figure each makes (the section 'Each effect switched off in turn').",
                 "- Both laws integrate (the paper's adds `gamma J_l (q_d - q)` to the tendon lengths every cycle), "
                 "so both settle where their estimate meets the goal; the true tip then misses the target by the "
                 "estimate's own error."]

@@ -123,3 +123,27 @@ def test_under_300_g_the_bead_stops_keep_the_chain_from_snaking(range_deg):
         assert worst < 20.0 + 1.0  # MuJoCo's soft limit lets a stop give a little
     else:
         assert worst > 30.0
+
+
+def test_a_tendon_left_slack_by_a_lagging_servo_is_not_reported_broken():
+    # Table I postures 1-3 (20 s each), then posture 4 swings segment 3 from +35 to -40 deg. The paper's law
+    # sends its tendons there faster than the servos' profile velocity takes them: a spool lags its goal by
+    # ~50 mm, and the tendon it is still paying out reads nothing. Judged against the goals, the model had
+    # tendon 11 stretched 20 mm and the arm was held (tendon_broken); judged against where the spools are,
+    # it is slack, as it is.
+    from lab.experiments.postures import table_i_q
+
+    config = TopsideConfig().replace(control={"controller": "paper"})
+    with LockstepSystem(config, Plant.from_dict({"seed": 2})) as system:
+        system.run_for(3.0)
+        for q_d in table_i_q()[:3]:
+            system.goto_config(q_d)
+            system.run_for(20.0)
+        system.goto_config(table_i_q()[3])
+        lag_m = 0.0
+        for _ in range(40):
+            system.run_for(0.1)
+            hw = system.topside.hardware
+            lag_m = max(lag_m, float(np.abs(hw.l_cmd - hw.l_present).max()))
+        assert lag_m > 0.03
+        assert system.topside.safety.mode == "ACTIVE", system.topside.safety.causes

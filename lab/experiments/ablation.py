@@ -36,8 +36,8 @@ class Variant:
 def neutral_bead_volume_m3(plant: Plant) -> float:
     """The bead volume at which the whole arm of ``plant`` (beads, backbone, tendons; holsters weighing a
     bead) has no wet weight, from the twin's own mass model."""
-    light = dataclasses.replace(plant, beads=dataclasses.replace(plant.beads, imu_bead_mass_kg=plant.beads.bead_mass_kg))
-    p = params_from_plant(light)
+    holsters_as_beads = dataclasses.replace(plant.beads, imu_bead_mass_kg=plant.beads.bead_mass_kg)
+    p = params_from_plant(dataclasses.replace(plant, beads=holsters_as_beads))
     _, layout = arm_design(p)
     wet_kg = float(layout.dry_mass_kg.sum() - p.water_density_kg_m3 * layout.volume_m3.sum())
     beads = p.beads_per_segment * p.segments

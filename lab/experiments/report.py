@@ -272,7 +272,12 @@ def _differences(plant_model: str = "pcc") -> list[str]:
                 "how much of each figure each makes (the section 'Each effect switched off in turn').",
                 "- Both laws integrate (the paper's adds `gamma J_l (q_d - q)` to the tendon lengths every cycle), "
                 "so both settle where their estimate meets the goal; the true tip then misses the target by the "
-                "estimate's own error."]
+                "estimate's own error.",
+                "- Under a payload both laws answer only as the arm sags: the load shows in the IMUs and in the "
+                "tensions as the arm bends and stretches its tendons (on the default plant, 6000 N/m: 60 N more on a "
+                "tendon is 10 mm of stretch the servos must reel in, at their profile velocity). The feed-forward "
+                "oracle (the servos sent to the loaded goals as the load lands) bounds what any law can do on this "
+                "arm."]
     else:
         twin = ["- The twin is PCC by construction (each segment is a constant-curvature arc); the real arm is not "
                 "(bead stick-slip, shear, twist), which inflates the paper's tip errors and its phi3 errors where "

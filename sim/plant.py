@@ -97,8 +97,8 @@ class Imu:
     base_imu: bool = True
     base_mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rate_hz: float = 100.0
-    heading_distortion_deg: float = 3.0
-    heading_distortion_phase_deg: float = 0.0
+    heading_distortion_deg: float | tuple[float, ...] = 3.0
+    heading_distortion_phase_deg: float | tuple[float, ...] = 0.0
 
 
 @dataclass(frozen=True)
@@ -236,13 +236,15 @@ _SCHEMA: list[tuple[str, str, str, float, float, bool, str, str]] = [
     ("imu", "base_mount_rpy_deg", "rpy", -360.0, 360.0, False, "deg",
      "roll, pitch, yaw of the base IMU on the base plate (the topside's configuration must know it)"),
     ("imu", "rate_hz", "float", 0.0, 1000.0, True, "Hz", "BNO055 fusion output rate (NDOF: 100 Hz)"),
-    ("imu", "heading_distortion_deg", "float", 0.0, 45.0, False, "deg",
+    ("imu", "heading_distortion_deg", "sensors", 0.0, 45.0, False, "deg",
      "amplitude of each sensor's heading error A sin(heading + phase): residual hard-iron distortion of the"
      " magnetometer after calibration, a one-cycle error of a few degrees, 3 typical (Caruso, 'Applications of"
      " magnetic sensors for low cost compass systems', IEEE PLANS 2000; Gebre-Egziabher et al., J. Aerosp."
-     " Eng. 2006); 0 turns it off"),
-    ("imu", "heading_distortion_phase_deg", "float", -360.0, 360.0, False, "deg",
-     "phase of the heading distortion: the heading at which it crosses zero going up"),
+     " Eng. 2006); 0 turns it off. One number for every IMU, or a list per sensor: one entry per tip IMU (the"
+     " base IMU then undistorted), or one more for the base IMU, last"),
+    ("imu", "heading_distortion_phase_deg", "sensors", -360.0, 360.0, False, "deg",
+     "phase of the heading distortion: the heading at which it crosses zero going up (one number, or a list"
+     " per sensor as for heading_distortion_deg)"),
     ("servo", "spool_radius_m", "float", 0.0, 0.2, True, "m", "tendon spool on the XM430 horn"),
     ("servo", "max_velocity_rad_s", "float", 0.0, 100.0, True, "rad/s",
      "XM430-W350 no-load speed at 12 V: 46 rpm = 4.8 rad/s"),
@@ -377,6 +379,14 @@ def _check(section: str, key: str, value: Any, n_segments: int = 0) -> Any:
             raise PlantError(f"{name} must be a list of {n_segments} numbers, got {value!r}")
         if len(value) != n_segments:
             raise PlantError(f"{name} must have {n_segments} entries (geometry.segments), got {len(value)}")
+        return tuple(_bounded(_number(v, f"{name}[{i}]"), f"{name}[{i}]", lo, hi, lo_open)
+                     for i, v in enumerate(value))
+    if kind == "sensors":
+        if not isinstance(value, list):
+            return _bounded(_number(value, name), name, lo, hi, lo_open)
+        if len(value) not in (n_segments, n_segments + 1):
+            raise PlantError(f"{name} must be a number or a list of {n_segments} (one per tip IMU) or "
+                             f"{n_segments + 1} (then the base IMU) numbers, got {len(value)} entries")
         return tuple(_bounded(_number(v, f"{name}[{i}]"), f"{name}[{i}]", lo, hi, lo_open)
                      for i, v in enumerate(value))
     if kind == "choice":

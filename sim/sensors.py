@@ -54,8 +54,10 @@ class ImuModel:
         self.mount = np.array([rotation_from_rpy_deg(*rpy) for rpy in imu.mount_rpy_deg])
         self._base_to_world = self.base_to_world.ravel().tolist()
         self._mount = [m.ravel().tolist() for m in self.mount]
-        self.distortion_rad = math.radians(imu.heading_distortion_deg)
-        self.distortion_phase_rad = math.radians(imu.heading_distortion_phase_deg)
+        n = len(imu.mount_rpy_deg)
+        self.distortion_rad = [math.radians(v) for v in _per_sensor(imu.heading_distortion_deg, n)]
+        """Per sensor (the tip IMUs, then the base IMU), the amplitude of its heading distortion."""
+        self.distortion_phase_rad = [math.radians(v) for v in _per_sensor(imu.heading_distortion_phase_deg, n)]
         self.base_imu = imu.base_imu
         if self.base_imu:
             # The base IMU is a "tip" that never bends: identity rotation, its own mounting, listed last.
@@ -65,17 +67,19 @@ class ImuModel:
         """Sensor-to-world rotations (n, 3, 3) without noise, including the heading drift and distortion."""
         drift = rotation_from_rpy_deg(0.0, 0.0, math.degrees(self.drift_rad_s * time_s))
         rot = (drift @ self.base_to_world) @ tip_rotations @ self.mount
-        return np.array([np.reshape(self._distorted(r.ravel().tolist()), (3, 3)) for r in rot])
+        return np.array([np.reshape(self._distorted(r.ravel().tolist(), i), (3, 3)) for i, r in enumerate(rot)])
 
-    def _distorted(self, rot: list[float]) -> list[float]:
-        """``rot`` (9 floats, sensor to world) turned about world z by the heading error
-        ``A sin(heading + phase)``, heading = that of the sensor's x axis: a magnetometer's residual hard-iron
-        distortion (a one-cycle compass error, Caruso, IEEE PLANS 2000), which a fused BNO055 passes on to
-        its heading. Example: A = 3 deg, phase 0, a sensor heading 90 deg reads 93 deg."""
-        if self.distortion_rad == 0.0:
+    def _distorted(self, rot: list[float], sensor: int) -> list[float]:
+        """``rot`` (9 floats, sensor to world) of ``sensor`` (0-based tip IMU, then the base IMU) turned about
+        world z by its heading error ``A sin(heading + phase)``, heading = that of the sensor's x axis: a
+        magnetometer's residual hard-iron distortion (a one-cycle compass error, Caruso, IEEE PLANS 2000), which
+        a fused BNO055 passes on to its heading. Example: A = 3 deg, phase 0, a sensor heading 90 deg reads 93
+        deg."""
+        amplitude = self.distortion_rad[sensor]
+        if amplitude == 0.0:
             return rot
         heading = math.atan2(rot[3], rot[0])
-        error = self.distortion_rad * math.sin(heading + self.distortion_phase_rad)
+        error = amplitude * math.sin(heading + self.distortion_phase_rad[sensor])
         return _mul3(_exp3(0.0, 0.0, error), rot)
 
     def quaternions(self, tip_rotations: np.ndarray, time_s: float) -> np.ndarray:
@@ -112,7 +116,7 @@ class ImuModel:
         out = []
         lsb = QUATERNION_LSB
         for i, tip in enumerate(tip_rotations):
-            rot = self._distorted(_mul3(_mul3(world, tip), self._mount[i]))
+            rot = self._distorted(_mul3(_mul3(world, tip), self._mount[i]), i)
             if noise is not None:
                 rot = _mul3(_exp3(*noise[i]), rot)
             w, x, y, z = shepperd_rows(rot)
@@ -125,6 +129,15 @@ class ImuModel:
 
 
 _IDENTITY9 = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+
+
+def _per_sensor(value, n_tips: int) -> list[float]:
+    """A plant file's per-sensor value (``[imu] heading_distortion_deg`` and its phase) for the ``n_tips`` tip
+    IMUs and the base IMU: one number for all, ``n_tips`` entries (the base IMU 0) or ``n_tips + 1``."""
+    if isinstance(value, tuple | list):
+        values = [float(v) for v in value]
+        return values if len(values) == n_tips + 1 else [*values, 0.0]
+    return [float(value)] * (n_tips + 1)
 
 
 def _mul3(a: list[float], b: list[float]) -> list[float]:

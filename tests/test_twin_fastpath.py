@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 from conftest import pcc_plant
 
 from pcc.rotations import rotation_from_rpy_deg, rotation_to_quaternion
@@ -32,17 +33,20 @@ def _reference_quaternions(imu, tip_rotations, time_s, noise):
     rot = (drift @ imu.base_to_world) @ tip_rotations @ imu.mount
     # each sensor's heading error A sin(heading + phase), about world z, heading that of its x axis
     heading = np.arctan2(rot[:, 1, 0], rot[:, 0, 0])
-    error = imu.distortion_rad * np.sin(heading + imu.distortion_phase_rad)
+    n = rot.shape[0]
+    error = np.array(imu.distortion_rad[:n]) * np.sin(heading + np.array(imu.distortion_phase_rad[:n]))
     rot = np.array([rotation_from_rpy_deg(0.0, 0.0, math.degrees(e)) for e in error]) @ rot
     rot = rotation_from_vector(noise) @ rot
     quat = rotation_to_quaternion(rot)
     return np.round(quat / QUATERNION_LSB) * QUATERNION_LSB
 
 
-def test_scalar_imu_quaternions_match_the_numpy_formulation():
+@pytest.mark.parametrize("amplitude_deg, phase_deg", [(3.0, 40.0), ([3.0, 1.0, 4.5], [40.0, -20.0, 100.0, 7.0])])
+def test_scalar_imu_quaternions_match_the_numpy_formulation(amplitude_deg, phase_deg):
+    # One distortion for every IMU, or each its own (the tip IMUs', the second list also the base IMU's).
     twin = Twin(pcc_plant({"seed": 5, "imu": {"noise_deg": 2.0, "heading_drift_deg_per_min": 30.0,
-                                                    "heading_distortion_deg": 3.0,
-                                                    "heading_distortion_phase_deg": 40.0}}))
+                                                    "heading_distortion_deg": amplitude_deg,
+                                                    "heading_distortion_phase_deg": phase_deg}}))
     twin.mechanics.k[:] = [[0.3, -0.2], [0.0, 0.9], [-1.2, 0.4]]
     tips = twin.frames()[1:, :3, :3]
     mismatched = 0

@@ -180,6 +180,8 @@ def test_same_seed_same_run():
         ({"load_cell": {"gain_V_per_N": "big"}}, "load_cell.gain_V_per_N"),
         ({"sed": 1}, "sed"),
         ({"geometry": {"segments": 0}}, "geometry.segments"),
+        ({"imu": {"heading_distortion_deg": [1.0, 2.0]}}, "imu.heading_distortion_deg"),
+        ({"imu": {"heading_distortion_deg": [1.0, 2.0, -3.0]}}, "imu.heading_distortion_deg[2]"),
     ],
 )
 def test_plant_errors_name_the_key(data, key):
@@ -230,3 +232,28 @@ def test_a_slowly_pulled_segment_jumps_by_its_slip_quantum():
         assert payout[0] > -0.02, "the segment never broke away"
     assert np.degrees(jumps[0]) > 0.2  # a real jump, far above the IMU's resolution
     assert np.allclose(jumps, predicted, rtol=0.1)
+
+
+def test_each_imu_can_have_its_own_heading_distortion():
+    # A number for every IMU, or a list: one per tip IMU (the base IMU then undistorted), or one more for the
+    # base IMU. Each reads A sin(heading + phase) of its own heading: at one orientation, only the
+    # distorted sensors move, each by its own error.
+    def readings(imu):
+        twin = Twin(pcc_plant({"seed": 1, "imu": {"noise_deg": 0.0, "heading_drift_deg_per_min": 0.0, **imu}}))
+        return twin.imu.true_orientations(twin.frames()[1:, :3, :3], 0.0)
+
+    clean = readings({"heading_distortion_deg": 0.0})
+    same = readings({"heading_distortion_deg": 3.0, "heading_distortion_phase_deg": 40.0})
+    own = readings({"heading_distortion_deg": [3.0, 0.0, 1.0], "heading_distortion_phase_deg": [40.0, 0.0, 40.0]})
+
+    def error_deg(rot, ref):
+        rel = rot @ np.swapaxes(ref, -1, -2)  # the turn about world z each sensor reads too far
+        return np.degrees(np.arctan2(rel[:, 1, 0], rel[:, 0, 0]))
+
+    heading = np.arctan2(clean[:, 1, 0], clean[:, 0, 0])
+    np.testing.assert_allclose(error_deg(same, clean), 3.0 * np.sin(heading + np.radians(40.0)), atol=1e-9)
+    np.testing.assert_allclose(error_deg(own, clean), [3.0, 0.0, 1.0] * np.sin(heading + np.radians(40.0)),
+                               atol=1e-9)
+    plant = pcc_plant({"imu": {"heading_distortion_deg": [1.0, 2.0, 3.0, 0.5]}})
+    assert plant.imu.heading_distortion_deg == (1.0, 2.0, 3.0, 0.5)
+

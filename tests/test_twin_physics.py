@@ -254,6 +254,19 @@ def test_each_imu_can_have_its_own_heading_distortion():
     np.testing.assert_allclose(error_deg(same, clean), 3.0 * np.sin(heading + np.radians(40.0)), atol=1e-9)
     np.testing.assert_allclose(error_deg(own, clean), [3.0, 0.0, 1.0] * np.sin(heading + np.radians(40.0)),
                                atol=1e-9)
-    plant = pcc_plant({"imu": {"heading_distortion_deg": [1.0, 2.0, 3.0, 0.5]}})
-    assert plant.imu.heading_distortion_deg == (1.0, 2.0, 3.0, 0.5)
+    # The base IMU: undistorted with one entry per tip IMU, its own error with one more.
+    def base_heading_deg(imu):
+        twin = Twin(pcc_plant({"seed": 1, "imu": {"noise_deg": 0.0, "heading_drift_deg_per_min": 0.0, **imu}}))
+        tips = twin.frames()[1:, :3, :3].reshape(3, 9).tolist()
+        w, x, y, z = twin.imu.quaternions_from_rows(tips, 0.0, with_base=True)[-1]
+        return math.degrees(math.atan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z)))
+
+    plain = base_heading_deg({"heading_distortion_deg": 0.0})
+    assert abs(base_heading_deg({"heading_distortion_deg": [3.0, 3.0, 3.0]}) - plain) < 0.01
+    expected = 2.0 * math.sin(math.radians(plain + 10.0))
+    got = base_heading_deg({"heading_distortion_deg": [3.0, 3.0, 3.0, 2.0],
+                            "heading_distortion_phase_deg": [0.0, 0.0, 0.0, 10.0]}) - plain
+    assert abs(got - expected) < 0.01  # quaternion registers are 1/2^14: 0.007 deg
+    assert pcc_plant({"imu": {"heading_distortion_deg": [1.0, 2.0, 3.0, 0.5]}}).imu.heading_distortion_deg == \
+        (1.0, 2.0, 3.0, 0.5)
 

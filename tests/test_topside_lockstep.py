@@ -399,7 +399,14 @@ def test_the_saved_zero_follows_a_servo_reboot(tmp_path):
         assert system.topside.hardware.motor_ticks[2] < 0  # servo 3 has reeled in below its power-on turn
         saved = json.loads(path.read_text())["tendon_zero_ticks"]
         system.sim_command("servo_overload", id=3)
-        system.run_for(4.0)
+        # Where the spools are stays continuous through the reboot and the renumbering (the broken-tendon check
+        # reads it): off by a whole turn, a slack tendon 3 would have been reported broken.
+        jump_m = 0.0
+        for _ in range(400):
+            system.run_for(0.01)
+            hw = system.topside.hardware
+            jump_m = max(jump_m, abs(float(hw.l_present[2] - hw.l_cmd[2])))
+        assert jump_m < 0.01
         assert system.topside.safety.mode == "ACTIVE"
         shift = system.topside.hardware.tendon_map.zero_ticks - np.asarray(saved)
         assert shift.tolist() == [0, 0, 4096] + [0] * 9  # renumbered by one turn on the reboot

@@ -172,6 +172,7 @@ class ArmHardware:
                                 now_s=now_s)
             return
         self.servo_connected = False
+        self.positions_read = False  # renumbered by the reboot: unknown until the reconnect reads them
         self._recover_at = now_s  # reconnect (configure, hold, torque on) on the next cycle
         self.reporter.event("info", "servo_recovery", f"rebooted servo ids {faulty} after: {exc}", now_s=now_s)
 
@@ -192,6 +193,10 @@ class ArmHardware:
             return
         present = np.array([states[i].position_ticks for i in self.config.servo.ids], dtype=float)
         turns = np.rint((present - self.motor_ticks) / xt.TICKS_PER_REV)
+        # The positions in the new numbering, with the zero shifted below: l_present stays continuous (with the
+        # old positions and the new zero it would be off by a whole turn, 63 mm, until the next read).
+        self.motor_ticks = present.astype(np.int64)
+        self.positions_read = True
         if np.any(turns):
             self.tendon_map.zero_ticks = self.tendon_map.zero_ticks + turns * xt.TICKS_PER_REV
             log.info("servo positions renumbered by %s turns on reconnect; zero shifted", turns.tolist())

@@ -124,18 +124,22 @@ def test_an_experiment_runs_the_topside_configuration_it_is_given(tmp_path):
     assert f"topside configuration: `{toml.resolve()}`" in (tmp_path / "feed-forward only" / "report.md").read_text()
 
 
-def test_a_bad_topside_configuration_is_refused_naming_the_key(tmp_path, capsys):
-    from lab.experiments.cli import add_experiment_arguments, run_experiment_command
-
-    toml = tmp_path / "bad.toml"
-    toml.write_text('[control]\ntension_balance = "equal"\n')
+def _experiment_command(argv: list[str]) -> int:
+    """``topside experiment ARGV`` as the CLI parses and runs it; its exit code."""
     import argparse
+
+    from lab.experiments.cli import add_experiment_arguments, run_experiment_command
 
     parser = argparse.ArgumentParser()
     parser.add_argument("-v", "--verbose", action="count", default=0)
     add_experiment_arguments(parser)
-    args = parser.parse_args(["posture", "--config", str(toml), "--out", str(tmp_path / "out")])
-    assert run_experiment_command(args) == 2
+    return run_experiment_command(parser.parse_args(argv))
+
+
+def test_a_bad_topside_configuration_is_refused_naming_the_key(tmp_path, capsys):
+    toml = tmp_path / "bad.toml"
+    toml.write_text('[control]\ntension_balance = "equal"\n')
+    assert _experiment_command(["posture", "--config", str(toml), "--out", str(tmp_path / "out")]) == 2
     assert "control.tension_balance" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
 
@@ -227,17 +231,9 @@ def test_an_ablated_run_reports_each_effect_beside_the_plant(tmp_path):
 
 
 def test_ablate_refuses_a_pcc_plant_in_one_line(tmp_path, capsys):
-    import argparse
-
-    from lab.experiments.cli import add_experiment_arguments, run_experiment_command
-
     plant = tmp_path / "pcc.toml"
     plant.write_text('model = "pcc"\n')
-    parser = argparse.ArgumentParser()
-    parser.add_argument("-v", "--verbose", action="count", default=0)
-    add_experiment_arguments(parser)
-    args = parser.parse_args(["posture", "--plant", str(plant), "--ablate", "--out", str(tmp_path / "out")])
-    assert run_experiment_command(args) == 2
+    assert _experiment_command(["posture", "--plant", str(plant), "--ablate", "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert "--ablate needs a bead plant" in err and err.count("\n") == 1
     assert not (tmp_path / "out").exists()

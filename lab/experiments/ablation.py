@@ -12,7 +12,7 @@ headline figures beside the plant's own:
 - ``no_drag``: no water drag on the links (both drag coefficients 0; buoyancy and added mass stay).
 - ``pcc_shape``: the same plant file on the PCC twin (``model = "pcc"``): every segment an arc.
 
-Example: ``names(variants(Plant()))`` -> ``['no_wet_weight', 'no_bead_friction', 'no_drag', 'pcc_shape']``.
+Example: ``[v.name for v in variants(Plant())]`` -> ``['no_wet_weight', 'no_bead_friction', 'no_drag', 'pcc_shape']``.
 """
 
 from __future__ import annotations
@@ -64,10 +64,6 @@ def variants(plant: Plant) -> list[Variant]:
         Variant("pcc_shape", "the non-PCC shape (the same plant on the PCC twin: arcs)",
                 dataclasses.replace(plant, model="pcc")),
     ]
-
-
-def names(vs: list[Variant]) -> list[str]:
-    return [v.name for v in vs]
 
 
 def headline(report: dict) -> dict[str, dict]:

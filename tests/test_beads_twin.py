@@ -147,3 +147,29 @@ def test_a_tendon_left_slack_by_a_lagging_servo_is_not_reported_broken():
             lag_m = max(lag_m, float(np.abs(hw.l_cmd - hw.l_present).max()))
         assert lag_m > 0.03
         assert system.topside.safety.mode == "ACTIVE", system.topside.safety.causes
+
+
+@pytest.mark.parametrize("offset_max_deg", [10.0, 0.0])
+def test_the_zero_takes_the_tip_imus_heading_offset_out_of_a_bent_segment_1(offset_max_deg):
+    """The default plant's IMUs read heading 3 deg x sin(heading) off: the base IMU (heading 30 deg) 1.50, the
+    tip IMUs (mounted at 90 deg yaw, heading 120) 2.60, so the tips read 1.10 deg off the base. Put in the
+    mountings (``heading_offset_max_deg = 0``), that turns with segment 1 as it bends 40 deg: the loop leaves
+    the true phi1 1.1 deg short of the goal; taken as heading, it goes."""
+    shape = {"heading_offset_max_deg": offset_max_deg}
+    with LockstepSystem(TopsideConfig().replace(shape=shape), Plant()) as system:
+        system.run_for(3.0)
+        expected = 3.0 * (math.sin(math.radians(120.0)) - math.sin(math.radians(30.0)))
+        found = system.topside.zeroing.report["heading_offset_deg"]
+        system.goto_config(np.radians([-90, 40, -90, 10, -90, 35]).reshape(3, 2))
+        system.run_for(12.0)
+        phi1 = []
+        for _ in range(20):
+            system.run_for(0.1)
+            phi1.append(system.twin.q[0, 0])
+    phi_error_deg = math.degrees(np.mean(phi1)) + 90.0
+    if offset_max_deg:
+        assert found == pytest.approx(expected, abs=0.15)
+        assert abs(phi_error_deg) < 0.3
+    else:
+        assert found == 0.0
+        assert phi_error_deg == pytest.approx(-expected, abs=0.3)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from pcc.geometry import ArmGeometry, canonical, to_kappa
+from pcc.geometry import ArmGeometry, canonical, from_kappa, to_kappa
 from pcc.rotations import quaternion_multiply, rotation_to_quaternion
 from topside.estimation import EstimationError, Estimator
 
@@ -134,3 +134,90 @@ def test_quantised_quaternions_within_tolerance_are_accepted():
     tight = Estimator(PAPER, norm_tolerance=0.01)
     with pytest.raises(EstimationError, match="IMU 2"):
         tight.estimate(np.vstack([quats[:2], 0.98 * quats[2:]]))
+
+
+def _yaw(angle_rad):
+    return np.array([math.cos(angle_rad / 2), 0.0, 0.0, math.sin(angle_rad / 2)])
+
+
+def _heading_scene(rng, tip_offset_rad, k_zero=None, yaw_errors_rad=(0.0, 0.0, 0.0)):
+    """A tilted base with a base IMU; the tip IMUs mounted at 90 deg yaw (as drawn) with small roll/pitch
+    errors, reading heading ``tip_offset_rad`` away from the base IMU. Returns (estimator inputs, readings)."""
+    tilt = np.array([math.cos(0.2), math.sin(0.2) * 0.6, math.sin(0.2) * 0.8, 0.0])
+    base_world = quaternion_multiply(_yaw(0.5), tilt)  # the base frame in the base IMU's world
+    base_mount = _random_unit_quats(rng, 1)[0]
+    errors = np.array([[1.0, *(0.02 * rng.normal(size=2)), 0.0] for _ in range(3)])  # roll and pitch only
+    errors /= np.linalg.norm(errors, axis=1, keepdims=True)
+    mounting = quaternion_multiply(np.stack([_yaw(math.pi / 2 + e) for e in yaw_errors_rad]), errors)
+    offset = np.stack([_yaw(tip_offset_rad)] * 3)
+
+    def tips(q):
+        return quaternion_multiply(offset, _measured(PAPER, q, mounting, base=base_world))
+
+    base_imu = quaternion_multiply(base_world, base_mount)
+    zero_q = np.zeros((3, 2)) if k_zero is None else from_kappa(k_zero)
+    return base_world, base_imu, tips(zero_q), tips
+
+
+@pytest.mark.parametrize("k_zero", [None, np.radians([[0.0, 4.0], [1.0, 2.5], [0.5, 1.0]])])
+def test_zero_takes_the_tip_imus_heading_offset_as_heading_not_mounting(k_zero):
+    """A heading offset of the tip IMUs against the base IMU, put into the mountings, turns with a bent tip
+    and reads as a phi error; taken against the drawing's mounting yaw, it is exact, sag or not."""
+    rng = np.random.default_rng(13)
+    base_world, base_imu, at_zero, tips = _heading_scene(rng, math.radians(2.0), k_zero)
+    q = np.radians([[-90.0, 40.0], [30.0, 25.0], [150.0, 35.0]])
+    drawn = Estimator(PAPER, base_quat_wxyz=base_world, mount_yaw_rad=math.pi / 2)
+    drawn.zero(at_zero, base_imu_wxyz=base_imu, k_at_zero=k_zero)
+    assert drawn.heading_offset_rad == pytest.approx(math.radians(2.0), abs=1e-3)
+    assert drawn.zero_note == ""
+    np.testing.assert_allclose(drawn.estimate_kappa(tips(q), base_imu_wxyz=base_imu), to_kappa(q), atol=1e-9)
+    np.testing.assert_allclose(drawn.twist_rad(tips(q), base_imu_wxyz=base_imu), 0.0, atol=1e-9)
+    blind = Estimator(PAPER, base_quat_wxyz=base_world)  # no drawing: the offset stays in the mountings
+    blind.zero(at_zero, base_imu_wxyz=base_imu, k_at_zero=k_zero)
+    phi_error = blind.estimate(tips(q), base_imu_wxyz=base_imu)[:, 0] - q[:, 0]
+    assert np.all((np.degrees(phi_error) > 1.5) & (np.degrees(phi_error) < 2.5)), np.degrees(phi_error)
+
+
+def test_a_drawing_far_from_the_zero_leaves_the_offset_in_the_mountings_and_says_so():
+    rng = np.random.default_rng(14)
+    base_world, base_imu, at_zero, tips = _heading_scene(rng, math.radians(2.0))
+    wrong = Estimator(PAPER, base_quat_wxyz=base_world, mount_yaw_rad=0.0)  # the IMUs are drawn 90 deg off
+    wrong.zero(at_zero, base_imu_wxyz=base_imu)
+    assert wrong.heading_offset_rad == 0.0
+    assert "shape.imu_mount_yaw_deg" in wrong.zero_note and "(more than 10)" in wrong.zero_note
+    blind = Estimator(PAPER, base_quat_wxyz=base_world)
+    blind.zero(at_zero, base_imu_wxyz=base_imu)
+    q = np.radians([[-90.0, 40.0], [30.0, 25.0], [150.0, 35.0]])
+    np.testing.assert_allclose(wrong.estimate_kappa(tips(q), base_imu_wxyz=base_imu),
+                               blind.estimate_kappa(tips(q), base_imu_wxyz=base_imu), atol=1e-12)
+
+
+def test_a_saved_zero_keeps_its_heading_offset_and_drawing():
+    rng = np.random.default_rng(15)
+    base_world, base_imu, at_zero, tips = _heading_scene(rng, math.radians(-3.0))
+    est = Estimator(PAPER, base_quat_wxyz=base_world, mount_yaw_rad=math.pi / 2)
+    est.zero(at_zero, base_imu_wxyz=base_imu)
+    back = Estimator(PAPER)
+    back.restore(est.calibration())
+    assert back.heading_offset_rad == est.heading_offset_rad
+    q = np.radians([[-90.0, 40.0], [30.0, 25.0], [150.0, 35.0]])
+    np.testing.assert_allclose(back.estimate_kappa(tips(q), base_imu_wxyz=base_imu), to_kappa(q), atol=1e-9)
+    sag = np.radians([[0.0, 3.0], [0.0, 2.0], [0.0, 1.0]])
+    back.rezero(sag)  # a calibration's re-zero separates the offset again, from the kept readings
+    assert back.heading_offset_rad == pytest.approx(math.radians(-3.0), abs=2e-3)
+
+
+def test_mounts_far_apart_in_yaw_fix_no_common_offset():
+    """Holsters 3, 5 and 6 deg off the drawing (the hard plant's): their mean would read as heading, so the
+    zero keeps everything in the mountings, as without a drawing, and says why."""
+    rng = np.random.default_rng(16)
+    base_world, base_imu, at_zero, tips = _heading_scene(rng, math.radians(2.0),
+                                                         yaw_errors_rad=np.radians([-3.0, 5.0, -6.0]))
+    est = Estimator(PAPER, base_quat_wxyz=base_world, mount_yaw_rad=math.pi / 2)
+    est.zero(at_zero, base_imu_wxyz=base_imu)
+    assert est.heading_offset_rad == 0.0 and "spread by up to" in est.zero_note
+    blind = Estimator(PAPER, base_quat_wxyz=base_world)
+    blind.zero(at_zero, base_imu_wxyz=base_imu)
+    q = np.radians([[-90.0, 40.0], [30.0, 25.0], [150.0, 35.0]])
+    np.testing.assert_allclose(est.estimate_kappa(tips(q), base_imu_wxyz=base_imu),
+                               blind.estimate_kappa(tips(q), base_imu_wxyz=base_imu), atol=1e-12)

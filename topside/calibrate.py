@@ -14,7 +14,9 @@ settles), averaging the last ``AVERAGE_S`` of each: tip and base quaternions, te
    ``D_i / K_i`` (11 deg on segment 1 of a soft, rough arm), the twist is measured to a tenth of a degree.
    Weak priors pull toward the nominal values and the predicted sag;
    Each tip IMU's heading error ``a sin h + b cos h`` (``h`` its heading; ``Estimator.heading_error``) is
-   fitted with them: it too shows as twist and curvature that the bends do not explain.
+   fitted with them: it too shows as twist and curvature that the bends do not explain. The tip IMUs' common
+   heading offset (``Estimator.heading_offset_rad``) is the zero's, taken again at each fitted ``k_zero``:
+   fitted as well, it traded with the heading errors and the friction (8-10 deg off on the hard plant).
 2. tendons: the tendon stiffness ``k_t`` and the proximal routing radius ``r_p``, from the taut tendons,
    ``tau = k_t (A_j(r_p) (k_p - k_zero) - l_cmd_j) + c_j`` (linear least squares in ``k_t, c_j`` for each
    ``r_p`` of a grid, the best kept); then step 1 again with that routing.
@@ -49,11 +51,11 @@ AVERAGE_S = 1.5
 FRICTION_SCALE_NM = 0.05
 """Scale of the statics residual (N m): about a bead friction band."""
 TWIST_SCALE_RAD = math.radians(0.1)
+"""Scale of the twist residual: a PCC bend has no twist, so a zero (mounting) error shows as one."""
 HEADING_PRIOR_RAD = math.radians(3.0)
 """Prior scale of each IMU's heading-error amplitudes."""
 TWIST_LIMIT_DEG = 0.3
 """Twist left after the fit beyond which the arm is taken to twist by itself (see :func:`fit`)."""
-"""Scale of the twist residual: a PCC bend has no twist, so a zero (mounting) error shows as one."""
 ROUTING_GRID = np.linspace(0.0, 0.5, 11)
 """Proximal routing radii tried, as fractions of the tendon radius."""
 STEADY_DEG = 1.0
@@ -203,9 +205,10 @@ def fit(geometry: ArmGeometry, estimator: Estimator, samples: list[Sample], mode
     n = geometry.n_segments
     prior = sag(_geometry_with(geometry, model.proximal_routing_radius_m), model, gravity_at_zero,
                 tensions_at_zero).k
-    x, report = _statics_fit(_geometry_with(geometry, model.proximal_routing_radius_m), est, samples, model, prior)
     scales = {}
-    if report["twist_rms_after_deg"] > TWIST_LIMIT_DEG:
+    x, report = _statics_fit(_geometry_with(geometry, model.proximal_routing_radius_m), est, samples, model, prior)
+    twists = report["twist_rms_after_deg"] > TWIST_LIMIT_DEG
+    if twists:
         # The arm twists by itself (a bead chain under load does): the twist no longer tells a zero or heading
         # error apart, so it is weighted by what is left of it and the heading errors are held near zero.
         est.heading_error[:] = 0.0
@@ -224,11 +227,12 @@ def fit(geometry: ArmGeometry, estimator: Estimator, samples: list[Sample], mode
         r_p, k_t = model.proximal_routing_radius_m, model.tendon_stiffness_N_per_m
     fitted = ArmModel(tuple(np.exp(x[2 * n:3 * n]).round(4).tolist()), (round(math.exp(x[3 * n]), 4),) * n,
                       round(k_t, 1), round(r_p, 5), model.friction_moment_Nm)
-    report.update({"postures": len(samples), "tendon_rms_N": tendon_rms, "arm_twists": bool(scales),
+    report.update({"postures": len(samples), "tendon_rms_N": tendon_rms, "arm_twists": twists,
                    "before": _model_dict(model), "after": _model_dict(fitted),
                    "k_zero_deg": np.degrees(k_zero).round(3).tolist(),
                    "k_zero_change_deg": np.degrees(k_zero - estimator.k_zero).round(3).tolist(),
-                   "heading_error_deg": np.degrees(est.heading_error).round(3).tolist()})
+                   "heading_error_deg": np.degrees(est.heading_error).round(3).tolist(),
+                   "heading_offset_deg": round(math.degrees(est.heading_offset_rad), 3)})
     return fitted, est, report
 
 

@@ -102,6 +102,15 @@ class ShapeConfig:
     """Zero against the sag the nominal model predicts under the measured gravity (False: arm straight)."""
     zero_friction_Nm: tuple[float, ...] = (0.021, 0.0175, 0.014)
     """Per segment: the friction band that holds a sagging arm short of its friction-free sag at the zero."""
+    imu_mount_yaw_deg: tuple[float, ...] = (90.0,)
+    """Per tip IMU (or one for all): its yaw on the bead about the segment axis, from the mechanical drawing.
+    The zero takes the tip IMUs' common yaw beyond it as their heading offset against the base IMU (which a
+    bend would otherwise turn into a phi error); see ``Estimator.zero``."""
+    heading_offset_max_deg: float = 10.0
+    """A larger common offset is taken as a wrong drawing and left in the mountings (0: never separate)."""
+    heading_spread_max_deg: float = 2.0
+    """Nor is it separated when one tip IMU's yaw lies further than this from the others' mean: mounts that
+    far from the drawing fix no common yaw (their mean error would read as heading, phi off by it)."""
 
 
 @dataclass(frozen=True)
@@ -272,7 +281,10 @@ class TopsideConfig:
                "filter_s, report_filter_s and confirm_s must be >= 0")
         _check(self.load.detect_kg > 0, "load.detect_kg", "must be > 0")
         _check(self.shape.model in SHAPE_MODELS, "shape.model", f"must be one of {', '.join(SHAPE_MODELS)}")
-        for section, key in (("model", "segment_wet_weight_N"), ("shape", "zero_friction_Nm")):
+        _check(self.shape.heading_offset_max_deg >= 0 and self.shape.heading_spread_max_deg >= 0, "shape",
+               "heading_offset_max_deg and heading_spread_max_deg must be >= 0")
+        for section, key in (("model", "segment_wet_weight_N"), ("shape", "zero_friction_Nm"),
+                             ("shape", "imu_mount_yaw_deg")):
             values = getattr(getattr(self, section), key)
             _check(len(values) in (1, 3, n), f"{section}.{key}", f"needs {n} values (or one for every segment)")
             if len(values) != n:  # the default (or one value) for every segment

@@ -114,6 +114,9 @@ class Estimator:
         base_quat_wxyz: Any = None,
         *,
         norm_tolerance: float = 0.05,
+        mount_yaw_rad: Any = None,
+        heading_offset_max_rad: float = math.radians(10.0),
+        heading_spread_max_rad: float = math.radians(2.0),
     ) -> None:
         self._geometry = geometry
         self._n = geometry.n_segments
@@ -133,6 +136,24 @@ class Estimator:
         heading (a one-cycle compass error, fitted by ``topside calibrate``); taken out of every reading."""
         self.k_zero = np.zeros((self._n, 2))
         """The configuration the arm was taken to be in when zeroed (curvature vectors, (n, 2))."""
+        if mount_yaw_rad is None:
+            self._mount_yaw: np.ndarray | None = None
+        else:
+            yaw = np.broadcast_to(np.asarray(mount_yaw_rad, dtype=float), (self._n,)).copy()
+            if not np.all(np.isfinite(yaw)):
+                raise ValueError(f"mount_yaw_rad must be finite, got {yaw.tolist()}")
+            self._mount_yaw = yaw
+        if not heading_offset_max_rad >= 0.0:
+            raise ValueError(f"heading_offset_max_rad must be >= 0, got {heading_offset_max_rad}")
+        self._heading_offset_max = float(heading_offset_max_rad)
+        if not heading_spread_max_rad >= 0.0:
+            raise ValueError(f"heading_spread_max_rad must be >= 0, got {heading_spread_max_rad}")
+        self._heading_spread_max = float(heading_spread_max_rad)
+        self.heading_offset_rad = 0.0
+        """How far the tip IMUs' common heading was found to read from the base's when zeroed (see
+        :meth:`zero`); taken out of segment 1's relative rotation (the others' cancel it)."""
+        self.zero_note = ""
+        """Why the last zero left the heading offset in the mountings (empty when it did not)."""
 
     @property
     def geometry(self) -> ArmGeometry:
@@ -146,6 +167,10 @@ class Estimator:
         return {"base_wxyz": list(self._base), "mounting_wxyz": [list(m) for m in self._mounting],
                 "base_mounting_wxyz": None if self._base_mounting is None else list(self._base_mounting),
                 "k_zero": self.k_zero.tolist(), "heading_error_rad": self.heading_error.tolist(),
+                "heading_offset_rad": self.heading_offset_rad,
+                "mount_yaw_rad": None if self._mount_yaw is None else self._mount_yaw.tolist(),
+                "heading_offset_max_rad": self._heading_offset_max,
+                "heading_spread_max_rad": self._heading_spread_max,
                 "zero_tips_wxyz": None if self._zero_tips is None else [list(m) for m in self._zero_tips]}
 
     def restore(self, calibration: dict[str, Any]) -> None:
@@ -161,6 +186,11 @@ class Estimator:
         self.k_zero = np.asarray(calibration.get("k_zero", self.k_zero), dtype=float).reshape(self._n, 2)
         self.heading_error = np.asarray(calibration.get("heading_error_rad", self.heading_error),
                                         dtype=float).reshape(self._n, 2)
+        self.heading_offset_rad = float(calibration.get("heading_offset_rad", 0.0))
+        yaw = calibration.get("mount_yaw_rad")
+        self._mount_yaw = None if yaw is None else np.asarray(yaw, dtype=float).reshape(self._n)
+        self._heading_offset_max = float(calibration.get("heading_offset_max_rad", self._heading_offset_max))
+        self._heading_spread_max = float(calibration.get("heading_spread_max_rad", self._heading_spread_max))
         tips = calibration.get("zero_tips_wxyz")
         self._zero_tips = None if tips is None else self._validated(tips)
         self._zeroed = True
@@ -209,7 +239,17 @@ class Estimator:
 
     def zero(self, quats: Any, base_imu_wxyz: Any = None, k_at_zero: Any = None) -> None:
         """Record each IMU's mounting rotation ``M_k = (R_wb R_0k(k_at_zero))^T R_meas_k``: with the arm
-        straight (``k_at_zero`` None) or in the configuration ``k_at_zero`` (curvature vectors, a sag)."""
+        straight (``k_at_zero`` None) or in the configuration ``k_at_zero`` (curvature vectors, a sag).
+
+        Heading offset. Each BNO055 reads heading with an offset of its own (residual magnetic distortion,
+        different where the base IMU sits), so ``R_meas_k = Rz(e_k) R_wb R_0k M_k`` about the world's vertical.
+        One zero cannot tell ``e_k - e_base`` from a yaw of ``M_k``; put into ``M_k`` it turns with the tip,
+        and every later bend reads ``phi`` wrong by it. Given the mountings' yaw from the drawing
+        (``mount_yaw_rad``), the tip IMUs' common yaw beyond it is taken as a heading offset ``c`` of the
+        tip IMUs against the base (a world-side ``Rz(-c)``); what is left per IMU (a yaw of its own mount)
+        stays in ``M_k``. The drawing is taken to be wrong, ``c = 0`` and :attr:`zero_note` says why, when
+        ``c`` exceeds ``heading_offset_max_rad`` or one IMU's yaw is more than ``heading_spread_max_rad`` from
+        the others' mean: mounts that far apart fix no common yaw, and their mean error would read as heading."""
         measured = self._corrected(self._validated(quats))
         if base_imu_wxyz is not None:
             (base_meas,) = self._validated([base_imu_wxyz], names=["base IMU"])
@@ -219,10 +259,50 @@ class Estimator:
         k0 = np.zeros((self._n, 2)) if k_at_zero is None else np.asarray(k_at_zero, dtype=float).reshape(self._n, 2)
         frames = self._geometry.frames_kappa(k0)
         tips = [tuple(rotation_to_quaternion(frames[i + 1, :3, :3]).tolist()) for i in range(self._n)]
-        self._mounting = [_conj_mul(_mul(self._base, t), p) for t, p in zip(tips, measured, strict=True)]
+        frames = [_mul(self._base, t) for t in tips]
+        self.heading_offset_rad, self.zero_note = self._heading_offset(frames, measured)
+        half = -0.5 * self.heading_offset_rad
+        world = (math.cos(half), 0.0, 0.0, math.sin(half))
+        self._mounting = [_conj_mul(f, _mul(world, p)) for f, p in zip(frames, measured, strict=True)]
         self._zero_tips, self.k_zero = self._validated(quats), k0
         self._zeroed = True
         _log.info("zeroed %d IMUs%s", self._n, " and the base IMU" if base_imu_wxyz is not None else "")
+
+    def _heading_offset(self, frames: list, measured: list) -> tuple[float, str]:
+        """The tip IMUs' common heading offset (rad) at the zero and a note if it is not used (see
+        :meth:`zero`): per IMU, the twist about the world's vertical of its mounting against the drawing's."""
+        if self._mount_yaw is None or self._heading_offset_max == 0.0:
+            return 0.0, ""
+        twists = []
+        for frame, reading, yaw in zip(frames, measured, self._mount_yaw.tolist(), strict=True):
+            w, x, y, z = _mul_conj(_conj_mul(frame, reading), (math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)))
+            fw, fx, fy, fz = frame  # the world's vertical in the tip frame: the third row of R(frame)
+            up = (2.0 * (fx * fz - fw * fy), 2.0 * (fy * fz + fw * fx), 1.0 - 2.0 * (fx * fx + fy * fy))
+            # The turn h about the vertical that leaves the mount no yaw about the segment axis: the z part of
+            # Rot(up, -h) (w, x, y, z) is cos(h/2) z - sin(h/2) (w up_z + (up x (x, y, z))_z) = 0.
+            across = w * up[2] + up[0] * y - up[1] * x
+            if abs(across) < 1e-9:
+                return 0.0, "a tip IMU's segment axis is horizontal at the zero: no heading offset is defined"
+            twists.append(2.0 * math.atan(z / across))
+        offset = math.atan2(sum(map(math.sin, twists)), sum(map(math.cos, twists)))
+        spread = max(abs(math.remainder(t - offset, math.tau)) for t in twists)
+        if spread > self._heading_spread_max:
+            return 0.0, (f"the tip IMUs' yaws against the drawing's spread by up to {math.degrees(spread):.1f} deg "
+                         f"(more than {math.degrees(self._heading_spread_max):.1f}): their mounts fix no common "
+                         "heading offset, which stays in the mountings")
+        if abs(offset) > self._heading_offset_max:
+            return 0.0, (f"the tip IMUs' yaw differs from the drawing's mounting yaw by {math.degrees(offset):.1f} "
+                         f"deg (more than {math.degrees(self._heading_offset_max):.0f}): check "
+                         "shape.imu_mount_yaw_deg; the heading offset stays in the mountings")
+        return offset, ""
+
+    def _reference(self, base_imu_wxyz: Any) -> tuple:
+        """What segment 1 is measured against: the base, turned by the tip IMUs' heading offset."""
+        base = self._base_now(base_imu_wxyz)
+        if self.heading_offset_rad == 0.0:
+            return base
+        half = 0.5 * self.heading_offset_rad
+        return _mul((math.cos(half), 0.0, 0.0, math.sin(half)), base)
 
     def _corrected(self, measured: list) -> list:
         """The readings with each IMU's heading error taken out (:attr:`heading_error`)."""
@@ -252,7 +332,7 @@ class Estimator:
         """Each segment's twist (n,): the rotation of ``Rr_i`` about its own z axis, ``2 atan2(z, w)``. A PCC
         bend has none, so on a PCC-like arm a twist that persists is a mounting (or zero) error."""
         measured = self._corrected(self._validated(quats))
-        previous = self._base_now(base_imu_wxyz)
+        previous = self._reference(base_imu_wxyz)
         out = np.empty(self._n)
         for i in range(self._n):
             current = _mul_conj(measured[i], self._mounting[i])
@@ -264,7 +344,7 @@ class Estimator:
     def estimate_kappa(self, quats: Any, base_imu_wxyz: Any = None) -> np.ndarray:
         """Curvature vectors ``k`` (n, 2) from the IMU quaternions (n, 4); see the module docstring."""
         measured = self._corrected(self._validated(quats))
-        previous = self._base_now(base_imu_wxyz)
+        previous = self._reference(base_imu_wxyz)
         if self._n > _SCALAR_MAX_SEGMENTS:
             return self._estimate_kappa_numpy(measured, previous)
         out = np.empty((self._n, 2))

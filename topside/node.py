@@ -35,7 +35,7 @@ from topside.latency import LatencyMonitor
 from topside.load import LoadObserver
 from topside.safety import SafetyMachine
 from topside.tension import TensionSupervisor
-from topside.zeroing import Zeroed, ZeroProcedure
+from topside.zeroing import Zeroed, ZeroProcedure, estimator_for
 
 MAX_PENDING_COMMANDS = 256
 CONTROL_FAULT_CYCLES = 3
@@ -55,7 +55,7 @@ class TopsideNode:
         self.safety = SafetyMachine()
         self.reporter = Reporter(self.publisher, self.arm_id, self.safety)
         self.hardware = ArmHardware(config, servos, load_cells, self.reporter)
-        self.estimator = Estimator(self.geometry, base_quat_wxyz=quaternion_from_rpy_deg(config.base.fixed_rpy_deg))
+        self.estimator = estimator_for(config, quaternion_from_rpy_deg(config.base.fixed_rpy_deg))
         self.controller = make_controller(config.control.controller, self.geometry, config.control, config.model,
                                           config.limits)
         self.supervisor = TensionSupervisor(config.limits, self.geometry.n_tendons, config.control.alpha_m_per_N)

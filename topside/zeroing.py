@@ -22,6 +22,7 @@ were power-cycled) is refused: zero again.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +36,14 @@ from topside.estimation import EstimationError, Estimator
 from topside.events import Reporter
 from topside.hardware import ArmHardware
 from topside.shape import ArmModel, sag
+
+
+def estimator_for(config: TopsideConfig, base_quat_wxyz: np.ndarray | None = None) -> Estimator:
+    """An estimator for ``config``'s arm, with the tip IMUs' mounting yaw from the drawing."""
+    return Estimator(config.geometry, base_quat_wxyz=base_quat_wxyz,
+                     mount_yaw_rad=np.radians(config.shape.imu_mount_yaw_deg),
+                     heading_offset_max_rad=math.radians(config.shape.heading_offset_max_deg),
+                     heading_spread_max_rad=math.radians(config.shape.heading_spread_max_deg))
 
 
 def mean_quaternions(samples: np.ndarray) -> np.ndarray:
@@ -122,11 +131,14 @@ class ZeroProcedure:
         if base_mean is not None:
             # The base frame in the world now: the base IMU's reading less its known mounting.
             base_world = quaternion_multiply(base_mean, quaternion_conjugate(self._base_mount))
-            estimator = Estimator(self.config.geometry, base_quat_wxyz=base_world)
+            estimator = estimator_for(self.config, base_world)
         estimator.zero(tips, base_imu_wxyz=base_mean)
         k_zero = self._sag(estimator, base_mean, tensions)
         if k_zero is not None:
             estimator.zero(tips, base_imu_wxyz=base_mean, k_at_zero=k_zero)
+        self.report["heading_offset_deg"] = round(math.degrees(estimator.heading_offset_rad), 3)
+        if estimator.zero_note:
+            self.reporter.event("info", "zero_heading_offset", estimator.zero_note, now_s=now_s)
         hw.tendon_map = TendonMap(self.config.servo.spool_radius_m, self.config.servo.directions,
                                   hw.motor_ticks.astype(float))
         hw.l_cmd = np.zeros(self.config.geometry.n_tendons)
@@ -173,7 +185,7 @@ class ZeroProcedure:
             zero_ticks = np.asarray(data["tendon_zero_ticks"], dtype=float)
             if zero_ticks.shape != (n_t,) or not np.all(np.isfinite(zero_ticks)):
                 raise CalibrationError(f"{path}: tendon_zero_ticks must be {n_t} numbers")
-            estimator = Estimator(self.config.geometry)
+            estimator = estimator_for(self.config)
             estimator.restore(data["estimator"])
         except FileNotFoundError:
             return

@@ -205,10 +205,9 @@ def fit(geometry: ArmGeometry, estimator: Estimator, samples: list[Sample], mode
     n = geometry.n_segments
     prior = sag(_geometry_with(geometry, model.proximal_routing_radius_m), model, gravity_at_zero,
                 tensions_at_zero).k
-    scales = {}
     x, report = _statics_fit(_geometry_with(geometry, model.proximal_routing_radius_m), est, samples, model, prior)
-    twists = report["twist_rms_after_deg"] > TWIST_LIMIT_DEG
-    if twists:
+    scales = {}
+    if report["twist_rms_after_deg"] > TWIST_LIMIT_DEG:
         # The arm twists by itself (a bead chain under load does): the twist no longer tells a zero or heading
         # error apart, so it is weighted by what is left of it and the heading errors are held near zero.
         est.heading_error[:] = 0.0
@@ -227,7 +226,7 @@ def fit(geometry: ArmGeometry, estimator: Estimator, samples: list[Sample], mode
         r_p, k_t = model.proximal_routing_radius_m, model.tendon_stiffness_N_per_m
     fitted = ArmModel(tuple(np.exp(x[2 * n:3 * n]).round(4).tolist()), (round(math.exp(x[3 * n]), 4),) * n,
                       round(k_t, 1), round(r_p, 5), model.friction_moment_Nm)
-    report.update({"postures": len(samples), "tendon_rms_N": tendon_rms, "arm_twists": twists,
+    report.update({"postures": len(samples), "tendon_rms_N": tendon_rms, "arm_twists": bool(scales),
                    "before": _model_dict(model), "after": _model_dict(fitted),
                    "k_zero_deg": np.degrees(k_zero).round(3).tolist(),
                    "k_zero_change_deg": np.degrees(k_zero - estimator.k_zero).round(3).tolist(),

@@ -80,6 +80,12 @@ def _mul_conj(p: tuple, q: tuple) -> tuple[float, float, float, float]:
     )
 
 
+def _about_z(angle_rad: float) -> tuple[float, float, float, float]:
+    """The quaternion of a turn by ``angle_rad`` about z."""
+    half = 0.5 * angle_rad
+    return (math.cos(half), 0.0, 0.0, math.sin(half))
+
+
 def _kappa_of_relative(rel: tuple, index: int) -> tuple[float, float]:
     """Curvature vector of one relative rotation (unit quaternion) as derived in the module docstring."""
     w, x, y, z = rel
@@ -149,11 +155,20 @@ class Estimator:
         if not heading_spread_max_rad >= 0.0:
             raise ValueError(f"heading_spread_max_rad must be >= 0, got {heading_spread_max_rad}")
         self._heading_spread_max = float(heading_spread_max_rad)
-        self.heading_offset_rad = 0.0
-        """How far the tip IMUs' common heading was found to read from the base's when zeroed (see
-        :meth:`zero`); taken out of segment 1's relative rotation (the others' cancel it)."""
+        self._heading_offset = 0.0
+        self._turn: tuple | None = None  # _about_z(heading offset), None for no offset
         self.zero_note = ""
         """Why the last zero left the heading offset in the mountings (empty when it did not)."""
+
+    @property
+    def heading_offset_rad(self) -> float:
+        """How far the tip IMUs' common heading was found to read from the base's when zeroed (see
+        :meth:`zero`); taken out of segment 1's relative rotation (the others' cancel it)."""
+        return self._heading_offset
+
+    def _set_heading_offset(self, offset_rad: float) -> None:
+        self._heading_offset = float(offset_rad)
+        self._turn = _about_z(self._heading_offset) if self._heading_offset != 0.0 else None
 
     @property
     def geometry(self) -> ArmGeometry:
@@ -186,7 +201,7 @@ class Estimator:
         self.k_zero = np.asarray(calibration.get("k_zero", self.k_zero), dtype=float).reshape(self._n, 2)
         self.heading_error = np.asarray(calibration.get("heading_error_rad", self.heading_error),
                                         dtype=float).reshape(self._n, 2)
-        self.heading_offset_rad = float(calibration.get("heading_offset_rad", 0.0))
+        self._set_heading_offset(calibration.get("heading_offset_rad", 0.0))
         yaw = calibration.get("mount_yaw_rad")
         self._mount_yaw = None if yaw is None else np.asarray(yaw, dtype=float).reshape(self._n)
         self._heading_offset_max = float(calibration.get("heading_offset_max_rad", self._heading_offset_max))
@@ -257,25 +272,25 @@ class Estimator:
         else:
             self._base_mounting = None
         k0 = np.zeros((self._n, 2)) if k_at_zero is None else np.asarray(k_at_zero, dtype=float).reshape(self._n, 2)
-        frames = self._geometry.frames_kappa(k0)
-        tips = [tuple(rotation_to_quaternion(frames[i + 1, :3, :3]).tolist()) for i in range(self._n)]
-        frames = [_mul(self._base, t) for t in tips]
-        self.heading_offset_rad, self.zero_note = self._heading_offset(frames, measured)
-        half = -0.5 * self.heading_offset_rad
-        world = (math.cos(half), 0.0, 0.0, math.sin(half))
+        poses = self._geometry.frames_kappa(k0)
+        frames = [_mul(self._base, tuple(rotation_to_quaternion(poses[i + 1, :3, :3]).tolist()))
+                  for i in range(self._n)]
+        offset, self.zero_note = self._find_heading_offset(frames, measured)
+        self._set_heading_offset(offset)
+        world = _about_z(-offset)
         self._mounting = [_conj_mul(f, _mul(world, p)) for f, p in zip(frames, measured, strict=True)]
         self._zero_tips, self.k_zero = self._validated(quats), k0
         self._zeroed = True
         _log.info("zeroed %d IMUs%s", self._n, " and the base IMU" if base_imu_wxyz is not None else "")
 
-    def _heading_offset(self, frames: list, measured: list) -> tuple[float, str]:
+    def _find_heading_offset(self, frames: list, measured: list) -> tuple[float, str]:
         """The tip IMUs' common heading offset (rad) at the zero and a note if it is not used (see
         :meth:`zero`): per IMU, the twist about the world's vertical of its mounting against the drawing's."""
         if self._mount_yaw is None or self._heading_offset_max == 0.0:
             return 0.0, ""
         twists = []
         for frame, reading, yaw in zip(frames, measured, self._mount_yaw.tolist(), strict=True):
-            w, x, y, z = _mul_conj(_conj_mul(frame, reading), (math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)))
+            w, x, y, z = _mul_conj(_conj_mul(frame, reading), _about_z(yaw))
             fw, fx, fy, fz = frame  # the world's vertical in the tip frame: the third row of R(frame)
             up = (2.0 * (fx * fz - fw * fy), 2.0 * (fy * fz + fw * fx), 1.0 - 2.0 * (fx * fx + fy * fy))
             # The turn h about the vertical that leaves the mount no yaw about the segment axis: the z part of
@@ -299,10 +314,7 @@ class Estimator:
     def _reference(self, base_imu_wxyz: Any) -> tuple:
         """What segment 1 is measured against: the base, turned by the tip IMUs' heading offset."""
         base = self._base_now(base_imu_wxyz)
-        if self.heading_offset_rad == 0.0:
-            return base
-        half = 0.5 * self.heading_offset_rad
-        return _mul((math.cos(half), 0.0, 0.0, math.sin(half)), base)
+        return base if self._turn is None else _mul(self._turn, base)
 
     def _corrected(self, measured: list) -> list:
         """The readings with each IMU's heading error taken out (:attr:`heading_error`)."""
@@ -311,8 +323,7 @@ class Estimator:
         out = []
         for (w, x, y, z), (a, b) in zip(measured, self.heading_error.tolist(), strict=True):
             heading = math.atan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
-            half = -0.5 * (a * math.sin(heading) + b * math.cos(heading))
-            out.append(_mul((math.cos(half), 0.0, 0.0, math.sin(half)), (w, x, y, z)))
+            out.append(_mul(_about_z(-(a * math.sin(heading) + b * math.cos(heading))), (w, x, y, z)))
         return out
 
     def rezero(self, k_at_zero: Any) -> None:

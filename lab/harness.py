@@ -30,7 +30,7 @@ from sim.twin import Twin
 from subsea_node.config import SubseaConfig
 from subsea_node.node import SubseaNode
 from subsea_node.sim import SimImuBus
-from topside.config import SafetyConfig, TopsideConfig
+from topside.config import SafetyConfig, ShapeConfig, TopsideConfig
 from topside.node import TopsideNode
 from topside.sim_devices import SimLoadCellFeed
 
@@ -62,6 +62,22 @@ class Trace:
                 ("t_s", "q", "q_true", "q_d", "tip", "tip_true", "tensions", "payload_kg", "tip_est")}
 
 
+def twin_operator_config(config: TopsideConfig, plant: Plant) -> TopsideConfig:
+    """What the twin's operator tells its topside about how the twin is built, as one would from an arm's
+    drawing (never its plant file's mechanics). The PCC twin is PCC by construction, its IMUs at the segment
+    ends: the rod prior and IMU stations would be wrong there. On the bead twin each tip IMU is its segment's
+    last link, and each hinge stands for the rod around it (half a link either side; the last one to the tip):
+    segment i bends from half a link before IMU i-1's link to half a link before IMU i's, so the stations
+    (``shape.imu_from_end_m``) are half a link, and 0 for the last segment, unless the config sets its own."""
+    if plant.model == "pcc":
+        return config.replace(shape={"model": "pcc", "imu_from_end_m": (0.0,) * plant.geometry.segments})
+    default = ShapeConfig().imu_from_end_m[0]
+    if any(value != default for value in config.shape.imu_from_end_m):
+        return config
+    half_links = [0.5 * length / plant.beads.links_per_segment for length in plant.geometry.segment_length_m]
+    return config.replace(shape={"imu_from_end_m": (*half_links[:-1], 0.0)})
+
+
 class LockstepSystem:
     """Twin + emulators + subsea node + topside node on a private ``loop://`` bus.
 
@@ -76,9 +92,7 @@ class LockstepSystem:
         if auto_zero:
             config = config.replace(safety=SafetyConfig(**{**config.safety.__dict__, "auto_zero": True}))
         self.plant = plant or Plant()
-        if self.plant.model == "pcc":
-            # The PCC twin is PCC by construction, and its operator says so: the rod prior would be wrong there.
-            config = config.replace(shape={"model": "pcc"})
+        config = twin_operator_config(config, self.plant)
         self.config = config
         self.arm_id = config.arm_id
         self.clock_s = 0.0

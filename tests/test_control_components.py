@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from pcc.geometry import canonical, to_kappa
+from pcc.geometry import canonical, from_kappa, to_kappa
 from topside.config import ConfigError, LimitsConfig, TopsideConfig, config_from_dict
 from topside.controllers import ImprovedController, PaperController, degrees_to_q, wrap_angle
 from topside.safety import SafetyMachine
@@ -252,7 +252,7 @@ _TENSIONS = np.full(12, 3.0)
 
 def _held(bypass_deg: float) -> tuple[ImprovedController, np.ndarray]:
     """An improved law that has held ``_HELD_Q`` for 1 s (the arm there), and its last command."""
-    ctrl, _ = _controller(ImprovedController, error_bypass_deg=bypass_deg)
+    ctrl, _ = _controller(ImprovedController, error_bypass_deg=bypass_deg, tip_weight_filter_s=0.0)
     l_cmd = np.zeros(12)
     for _ in range(50):
         l_cmd = ctrl.update(_HELD_Q.copy(), _HELD_Q, l_cmd, _TENSIONS, 0.02)
@@ -290,3 +290,40 @@ def test_improved_resume_after_hold_does_not_kick():
     # Without resume, the 4 deg pass the bypass and the P and D terms answer them at once.
     kicked = _kick(1.5, -4.0)
     assert kicked > 0.5 * step
+
+
+def test_improved_tip_weight_mode_holds_the_weight_its_bend_shows():
+    # The arm at the disturbance posture bent by a 2 N tip weight with its tendons held: along the nominal
+    # locked bend p = K_lock^-1 J^T g per newton. The mode reads that as 2 N not held, adds tip_weight_gain of
+    # it at once and integrates it with its time constant; the feed-forward then holds the goal against it.
+    ctrl, cfg = _controller(ImprovedController, tip_weight_filter_s=0.3, tip_weight_gain=0.7,
+                            tip_weight_deadband_deg=0.0, reference_rate_deg_s=0.0)
+    q_d = canonical(degrees_to_q([0, 0, 0], [-40, -10, -35]))
+    k_d = to_kappa(q_d)
+    _, jac = cfg.geometry.tip_position_and_jacobian_kappa(k_d)
+    p = np.linalg.solve(ctrl._locked_stiffness, jac.T @ ctrl.gravity)
+    q = from_kappa(k_d + 2.0 * p.reshape(-1, 2))
+    tensions = np.full(12, 3.0)
+    free = ctrl.feed_forward(k_d)
+    ctrl.update(q.copy(), q_d, free, tensions, 0.02)
+    held = 0.7 * 2.0 + 0.02 / 0.3 * 2.0
+    assert ctrl.tip_weight_N == pytest.approx(0.02 / 0.3 * 2.0, rel=1e-9)
+    # The same feed-forward as an explicit tip force of that weight along gravity.
+    explicit, _ = _controller(ImprovedController)
+    explicit.set_tip_load(held * ctrl.gravity)
+    np.testing.assert_allclose(ctrl.feed_forward(k_d), explicit.feed_forward(k_d), atol=1e-15)
+    # Holding the weight reels in: the tendons on the loaded side shorten against the weightless command.
+    assert np.min(ctrl.feed_forward(k_d) - free) < -1e-3
+    # A limit cutting a tendon holds the integral (anti-windup); the proportional share still acts.
+    before = ctrl.tip_weight_N
+    ctrl.note_saturation(np.arange(12) == 5)
+    ctrl.update(q.copy(), q_d, free, tensions, 0.02)
+    assert ctrl.tip_weight_N == before
+    # Inside the dead band, nothing moves; off (filter 0), the feed-forward ignores the bend.
+    quiet, _ = _controller(ImprovedController, tip_weight_filter_s=0.3, tip_weight_deadband_deg=30.0,
+                           reference_rate_deg_s=0.0)
+    quiet.update(q.copy(), q_d, free, tensions, 0.02)
+    assert quiet.tip_weight_N == 0.0
+    off, _ = _controller(ImprovedController, tip_weight_filter_s=0.0, reference_rate_deg_s=0.0)
+    off.update(q.copy(), q_d, free, tensions, 0.02)
+    np.testing.assert_allclose(off.feed_forward(k_d), free, atol=1e-15)

@@ -30,6 +30,18 @@ def _fine_chain(geometry: ArmGeometry, k: np.ndarray, delta: np.ndarray, pieces:
     return fine.frames_kappa(np.array(ks))
 
 
+def _fine_rod(geometry: ArmGeometry, arcs_m, k: np.ndarray, delta: np.ndarray, straight_m: float,
+              pieces: int = 200):
+    """Frames of a rod whose segment ``i`` bends along an arc of length ``arcs_m[i]`` with the curvature vector
+    ``k_i + (f - 1/2) Delta_i`` (fraction ``f`` of it), and runs straight for ``straight_m`` after the last."""
+    ks = [(k[i] + ((j + 0.5) / pieces - 0.5) * delta[i]) / pieces for i in range(geometry.n_segments)
+          for j in range(pieces)]
+    lengths = [*np.repeat(np.asarray(arcs_m, dtype=float) / pieces, pieces), straight_m]
+    fine = ArmGeometry(len(lengths), np.array(lengths), geometry.tendons_per_segment, geometry.tendon_angles_rad,
+                       geometry.tendon_radius_m)
+    return fine.frames_kappa(np.array([*ks, (0.0, 0.0)]))
+
+
 def _readings(base_world: np.ndarray, tip_rotations) -> np.ndarray:
     return np.array([rotation_to_quaternion(base_world @ r @ m) for r, m in zip(tip_rotations, MOUNTS, strict=True)])
 
@@ -58,6 +70,47 @@ def test_rod_estimate_recovers_a_sagging_non_pcc_arm_from_imu_data():
     assert np.all(sigma > 0.0) and sigma.max() < 0.02
     assert rod.backbone_xyz_m.shape == (7, 3)
     np.testing.assert_allclose(rod.backbone_xyz_m[-1], rod.tip_xyz_m)
+
+
+@pytest.mark.parametrize("rod_prior", [True, False])
+def test_imus_short_of_the_segment_ends_shift_each_segments_bend_and_add_the_tip_bead(rod_prior):
+    # Each tip IMU sits on a bead 25 mm short of its segment's end: segment i bends between IMU i-1 and IMU i,
+    # and the arm beyond the last IMU is its bead, straight. The IMUs' relative rotations are each segment's
+    # bend; the arcs they bend along are shifted back from the nominal ones.
+    config = TopsideConfig()
+    geometry = config.geometry
+    model = ArmModel.from_config(config)
+    length, offset = float(geometry.segment_lengths_m[0]), 0.025
+    arcs = np.array([length - offset, length, length])
+    k = np.radians([[0.0, -40.0], [-25.0, -20.0], [10.0, -8.0]])
+    prior = ShapeEstimator(ArmGeometry(3, arcs, geometry.tendons_per_segment, geometry.tendon_angles_rad,
+                                       geometry.tendon_radius_m), model, rod=rod_prior)
+    delta = prior.gradients(k.tolist(), GRAVITY, prior.geometry.frames_kappa(k).tolist())
+    pieces = 200
+    frames = _fine_rod(geometry, arcs, k, delta, offset, pieces)
+    truth_tip = frames[-1, :3, 3]
+    base_world = rotation_from_rpy_deg(0.0, 0.0, 30.0)
+    est = Estimator(geometry, base_quat_wxyz=rotation_to_quaternion(base_world))
+    est.zero(_readings(base_world, [np.eye(3)] * 3))
+    k_imu = est.estimate_kappa(_readings(base_world, [frames[pieces * (i + 1), :3, :3] for i in range(3)]))
+    # the relative rotations are the segments' own bends (to second order in Delta where it turns the bend)
+    np.testing.assert_allclose(k_imu, k, atol=math.radians(0.3) if rod_prior else 1e-9)
+    at_ends = ShapeEstimator(geometry, model, rod=rod_prior)
+    at_stations = ShapeEstimator(geometry, model, rod=rod_prior, imu_from_end_m=offset)
+    assert at_stations.shaped and at_ends.shaped == rod_prior
+    at_ends.update(k_imu, GRAVITY)
+    at_stations.update(k_imu, GRAVITY)
+    miss_ends = np.linalg.norm(at_ends.tip_xyz_m - truth_tip)
+    miss_stations = np.linalg.norm(at_stations.tip_xyz_m - truth_tip)
+    assert miss_ends > 0.015  # 20 mm: the arcs where the IMUs do not bend them
+    # Exact for arcs; the rod prior's first-order shape leaves 2.2 mm, as with the IMUs at the ends.
+    assert miss_stations < (0.003 if rod_prior else 1e-9)
+    np.testing.assert_allclose(at_stations.backbone_xyz_m[-1], at_stations.tip_xyz_m)
+    # task-space IK aims the PCC arcs off by this correction
+    np.testing.assert_allclose(at_stations.correction_m(k_imu, GRAVITY),
+                               at_stations.tip_xyz_m - geometry.tip_kappa(k_imu)[:3, 3], atol=1e-12)
+    with pytest.raises(ValueError, match="imu_from_end_m"):
+        ShapeEstimator(geometry, model, imu_from_end_m=0.2)
 
 
 def test_pcc_shape_model_and_vertical_gravity_on_a_straight_arm_leave_the_pcc_tip():

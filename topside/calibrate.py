@@ -260,7 +260,7 @@ class ArmModelTracker:
         self.config, self.model = config, model
         s = config.shape
         self.shape = ShapeEstimator(config.geometry, model, rod=s.model == "rod", imu_noise_deg=s.imu_noise_deg,
-                                    prior_uncertainty=s.prior_uncertainty)
+                                    prior_uncertainty=s.prior_uncertainty, imu_from_end_m=s.imu_from_end_m)
         self.gravity = np.array([0.0, 0.0, -1.0])
 
     def request(self, now_s: float, controller: str = "improved") -> None:
@@ -388,11 +388,12 @@ class ArmModelTracker:
 
     # -- task space ---------------------------------------------------------------------------------------
     def solve_ik(self, target: np.ndarray, start: np.ndarray, theta_max: float):
-        """PCC inverse kinematics aimed off by the rod model's tip correction until the rod tip is on target
-        (``IK_CORRECTIONS`` passes); plain PCC IK for a PCC shape model."""
+        """PCC inverse kinematics aimed off by the shape estimate's tip correction until its tip is on target
+        (``IK_CORRECTIONS`` passes); plain PCC IK where the estimate is the PCC arcs (PCC shape model, IMUs at
+        the segment ends)."""
         geometry = self.config.geometry
         result = solve_ik(geometry, target, start, theta_max=theta_max)
-        if not self.shape.rod or not result.success:
+        if not self.shape.shaped or not result.success:
             return result
         aim = np.asarray(target, dtype=float)
         for _ in range(IK_CORRECTIONS):

@@ -67,6 +67,18 @@ class ControlConfig:
     segment."""
     integral_limit_deg: float = 60.0
     """Improved: anti-windup bound of each segment's integral curvature vector."""
+    tip_weight_filter_s: float = 0.5
+    """Improved: time constant (s) with which the tip-weight integral follows the (unfiltered) curvature error
+    along the bend a weight at the tip gives the arm with its tendons held (0 = off). What it integrates, a tip
+    weight in newtons along the measured gravity, goes through the feed-forward's statics: the tendon tension
+    and stretch that hold the goal under it (docs/DESIGN.md section 4.4)."""
+    tip_weight_gain: float = 0.3
+    """Improved: the share of the tip weight not yet held that the feed-forward adds at once (the tip-weight
+    mode's proportional action, beside its integral)."""
+    tip_weight_deadband_deg: float = 1.0
+    """Improved: the error along that bend below which the tip-weight integral holds still."""
+    tip_weight_max_N: float = 15.0
+    """Improved: anti-windup bound of the tip-weight integral, either sign."""
     pretension_N: float = 1.5
     """Improved: target of each segment's least-loaded tendon (pretension shifting)."""
     pretension_gain_m_per_N_s: float = 0.002
@@ -102,6 +114,11 @@ class ShapeConfig:
     """Zero against the sag the nominal model predicts under the measured gravity (False: arm straight)."""
     zero_friction_Nm: tuple[float, ...] = (0.021, 0.0175, 0.014)
     """Per segment: the friction band that holds a sagging arm short of its friction-free sag at the zero."""
+    imu_from_end_m: tuple[float, ...] = (0.0104,)
+    """Per tip IMU (or one for all): how far short of its segment's end the IMU reads the arm's orientation,
+    the middle of the bead that holds it (the paper's arm: 16 beads per 1/3 m segment, half a pitch is
+    10.4 mm). The shape estimate and task-space IK take each segment's own bend from it (the configuration
+    stays the IMUs' relative rotations); 0 for IMUs at the segment ends."""
     imu_mount_yaw_deg: tuple[float, ...] = (90.0,)
     """Per tip IMU (or one for all): its yaw on the bead about the segment axis, from the mechanical drawing.
     The zero takes the tip IMUs' common yaw beyond it as their heading offset against the base IMU (which a
@@ -284,11 +301,14 @@ class TopsideConfig:
         _check(self.shape.heading_offset_max_deg >= 0 and self.shape.heading_spread_max_deg >= 0, "shape",
                "heading_offset_max_deg and heading_spread_max_deg must be >= 0")
         for section, key in (("model", "segment_wet_weight_N"), ("shape", "zero_friction_Nm"),
-                             ("shape", "imu_mount_yaw_deg")):
+                             ("shape", "imu_mount_yaw_deg"), ("shape", "imu_from_end_m")):
             values = getattr(getattr(self, section), key)
             _check(len(values) in (1, 3, n), f"{section}.{key}", f"needs {n} values (or one for every segment)")
             if len(values) != n:  # the default (or one value) for every segment
                 return self.replace(**{section: {key: (values[0],) * n}}).validate()
+        _check(all(0.0 <= d < 0.5 * length for d, length in zip(self.shape.imu_from_end_m,
+                                                                  self.geometry.segment_lengths_m, strict=True)),
+               "shape.imu_from_end_m", "must lie in [0, half the segment's length)")
         _check(len(self.servo.ids) == n_t, "servo.ids", f"needs {n_t} ids (one servo per tendon)")
         _check(len(set(self.servo.ids)) == n_t, "servo.ids", "ids must be distinct")
         _check(len(self.servo.directions) == n_t and all(d in (-1, 1) for d in self.servo.directions),

@@ -47,10 +47,16 @@ class Controller:
         """A tip force (base frame, N) the feed-forward holds the goal against (the load observer's payload)."""
         self.saturated = np.zeros(n * n_t, dtype=bool)
         """Per tendon: a limit cut the last command (tension supervision); the integral holds still there."""
+        self.gravity = np.array([0.0, 0.0, -1.0])
+        """Unit gravity in the base frame (the base IMU's), for the improved law's tip-weight integral."""
 
     def set_tip_load(self, force_N: np.ndarray) -> None:
         """The estimated tip force (base frame, N) to hold the goal against; the paper's law ignores it."""
         self.tip_load_N = np.asarray(force_N, dtype=float)
+
+    def set_gravity(self, gravity_base: np.ndarray) -> None:
+        """Unit gravity in the base frame, as measured this cycle."""
+        self.gravity = np.asarray(gravity_base, dtype=float)
 
     def note_saturation(self, saturated: np.ndarray) -> None:
         """Which tendons the supervisor's limits cut this cycle (anti-windup of the next update)."""
@@ -116,6 +122,10 @@ class ImprovedController(Controller):
         self._stiffness = np.repeat(stiffness, 2)
         self._pinv_at = np.linalg.pinv(-self._a.T)  # (n*n_t, 2n): tau = pinv(-A^T) K k
         self._integral_limit_k = math.radians(control.integral_limit_deg)
+        self._tip_weight_p = 0.0
+        self.tip_weight_N = 0.0
+        """The tip-weight integral (N along gravity; see ``control.tip_weight_filter_s``)."""
+        self._locked_stiffness = np.diag(self._stiffness) + model.tendon_stiffness_N_per_m * (self._a.T @ self._a)
         # Tension distribution: within a segment, tendon length patterns orthogonal to bending (the null
         # space of its tendon directions) change tensions but not the bend. The common mode sets the
         # pretension; the other null-space modes (with four tendons, one pair against the other) are driven
@@ -136,6 +146,7 @@ class ImprovedController(Controller):
 
     def reset(self, tensions_at_zero_N):
         self._integral_k[:] = 0.0
+        self.tip_weight_N = self._tip_weight_p = 0.0
         self._error_f = None
         self._error_prev = None
         self._rate_f = None
@@ -149,6 +160,7 @@ class ImprovedController(Controller):
         # filters start afresh (what changed while the motors held is not a jump for the P term nor the
         # bypass), and the goal ramp starts from where the arm is.
         self._error_f = self._error_prev = self._rate_f = None
+        self._tip_weight_p = 0.0
         k = to_kappa(q)
         residual = np.asarray(l_cmd, dtype=float) - self.feed_forward(k)
         integral = np.linalg.lstsq(self._a, residual, rcond=None)[0]
@@ -177,20 +189,47 @@ class ImprovedController(Controller):
         kd = k_d.reshape(-1)
         geometric = self._a @ kd
         moment = self._stiffness * kd
-        if np.any(self.tip_load_N):
+        load = self.tip_load_N + (self.tip_weight_N + self._tip_weight_p) * self.gravity
+        if np.any(load):
             _, jac = self.geometry.tip_position_and_jacobian_kappa(k_d)
-            moment -= jac.T @ self.tip_load_N
+            moment -= jac.T @ load
         tau = self._pinv_at @ moment
         tau -= np.minimum(tau.reshape(self.geometry.n_segments, -1).min(axis=1), 0.0).repeat(
             self.geometry.tendons_per_segment)
         stretch = tau / self.model.tendon_stiffness_N_per_m
         return geometric - stretch
 
+    def _tip_weight(self, k_d: np.ndarray, error: np.ndarray, dt_s: float) -> None:
+        """A weight ``w`` at the tip bends the arm, its tendons held, along ``p = K_lock^-1 J_tip^T g`` (rad per
+        N; ``K_lock = K + k_t A^T A``, the nominal bending and tendon stiffness): ``error = -p w``. So
+        ``u = -p . error / p . p`` is the tip weight the command does not yet hold. Outside a dead band the
+        feed-forward holds ``tip_weight_N + tip_weight_gain u``, and the integral follows ``u`` with the time
+        constant ``tip_weight_filter_s``, not while a limit cuts a tendon (anti-windup)."""
+        c = self.control
+        _, jac = self.geometry.tip_position_and_jacobian_kappa(k_d)
+        p = np.linalg.solve(self._locked_stiffness, jac.T @ self.gravity)
+        norm = math.sqrt(float(p @ p))
+        if norm < 1e-6:  # gravity along a straight arm: a tip weight bends nothing
+            self._tip_weight_p = 0.0
+            return
+        along = float(p @ error) / norm  # rad of curvature along the weight's bend
+        band = math.radians(c.tip_weight_deadband_deg)
+        if abs(along) <= band:
+            self._tip_weight_p = 0.0
+            return
+        unheld_N = -math.copysign(abs(along) - band, along) / norm
+        self._tip_weight_p = c.tip_weight_gain * unheld_N
+        if np.any(self.saturated):
+            return
+        weight = self.tip_weight_N + dt_s / c.tip_weight_filter_s * unheld_N
+        self.tip_weight_N = min(max(weight, -c.tip_weight_max_N), c.tip_weight_max_N)
+
     def update(self, q, q_d, l_cmd, tensions_N, dt_s):
         c = self.control
         k = to_kappa(q)
         k_d = self._reference(to_kappa(q_d), k, dt_s)
         error = (k_d - k).reshape(-1)
+        raw_error = error  # the tip-weight mode's input: its integral filters the IMU noise itself
         # Low-pass the error (IMU noise would otherwise shake the arm through the P term), and integrate only
         # outside a small band: inside it, the arm's stiction holds it and integrating noise makes it hunt.
         if self._error_f is None or c.error_filter_s <= 0.0:
@@ -214,6 +253,8 @@ class ImprovedController(Controller):
         # Anti-windup on saturation: a segment whose tendons a limit cut last cycle integrates no further.
         scale[self.saturated.reshape(self.geometry.n_segments, -1).any(axis=1).repeat(2)] = 0.0
         self._integral_k += c.ki_per_s * dt_s * error * scale
+        if c.tip_weight_filter_s > 0.0:
+            self._tip_weight(k_d, raw_error, dt_s)
         # Anti-windup: bound each segment's integral curvature vector.
         per_seg = self._integral_k.reshape(-1, 2)
         norms = row_norms(per_seg)

@@ -21,6 +21,7 @@ Example: a straight arm under gravity along its axis has ``Delta = 0``: the rod 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -145,12 +146,23 @@ class ShapeEstimator:
     """
 
     def __init__(self, geometry: ArmGeometry, model: ArmModel, *, rod: bool = True, imu_noise_deg: float = 0.5,
-                 prior_uncertainty: float = 0.3) -> None:
+                 prior_uncertainty: float = 0.3, imu_from_end_m=0.0) -> None:
         self.geometry, self.model, self.rod = geometry, model, rod
         self.payload_N = 0.0
         """Wet weight at the tip (N), from a load observer if one is fitted; 0 otherwise."""
         n = geometry.n_segments
-        self._lengths = geometry.segment_lengths_m.tolist()
+        offsets = np.broadcast_to(np.asarray(imu_from_end_m, dtype=float), (n,))
+        if np.any(offsets < 0.0) or np.any(offsets >= 0.5 * geometry.segment_lengths_m):
+            raise ValueError(f"imu_from_end_m must lie in [0, half a segment), got {offsets.tolist()}")
+        self.shaped = rod or bool(np.any(offsets > 0.0))
+        """Whether this estimate differs from the PCC arcs through the IMU configuration (rod prior or IMUs
+        short of the segment ends): what task-space IK corrects for."""
+        # Segment i bends between IMU i-1 and IMU i: its arc is shifted back by the IMUs' offsets, and the
+        # last IMU's bead runs straight to the tip.
+        arcs = geometry.segment_lengths_m - offsets + np.concatenate([[0.0], offsets[:-1]])
+        self._tip_bead_m = float(offsets[-1])
+        self._arcs = geometry if not np.any(offsets) else dataclasses.replace(geometry, segment_lengths_m=arcs)
+        self._lengths = self._arcs.segment_lengths_m.tolist()
         self._k_seg = np.asarray(model.bending_stiffness_Nm_per_rad, dtype=float).tolist()
         self._w = list(model.wet_weight_N)
         # Relative rotation of two IMUs: twice one IMU's per-axis variance (isotropic noise / sqrt 3).
@@ -188,9 +200,10 @@ class ShapeEstimator:
         return out
 
     def update(self, k: np.ndarray, gravity_base: np.ndarray) -> None:
-        """Estimate from the PCC curvature vectors ``k`` (n, 2) and the unit gravity in the base frame:
-        the PCC backbone shifted to first order in ``Delta`` (:func:`_shift`)."""
-        frames = self.geometry.frames_kappa(k)
+        """Estimate from the IMU configuration's curvature vectors ``k`` (n, 2) and the unit gravity in the base
+        frame: the PCC backbone of the IMUs' arcs shifted to first order in ``Delta`` (:func:`_shift`), and
+        the last IMU's bead straight to the tip."""
+        frames = self._arcs.frames_kappa(k)
         fl = frames.tolist()
         kl = k.tolist()
         delta = self.gradients(kl, gravity_base, fl)
@@ -211,16 +224,19 @@ class ShapeEstimator:
             cz += r0[2][0] * se[0] + r0[2][1] * se[1] + r0[2][2] * se[2]
             end = fl[i + 1]
             pts.append((end[0][3] + cx, end[1][3] + cy, end[2][3] + cz))
+        if self._tip_bead_m:  # the last IMU's bead, straight along its axis
+            d, end = self._tip_bead_m, fl[-1]
+            pts[-1] = tuple(pts[-1][j] + d * end[j][2] for j in range(3))
         self.backbone_xyz_m = np.array(pts)
         self.tip_xyz_m = self.backbone_xyz_m[-1].copy()
         self.delta = delta
         self._updates += 1
         if self._updates % COVARIANCE_EVERY != 1 and self.valid:
             return  # the covariance changes slowly: refreshed every COVARIANCE_EVERY updates
-        _, jac = self.geometry.tip_position_and_jacobian_kappa(k)
+        _, jac = self._arcs.tip_position_and_jacobian_kappa(k)
         cov = self._var_k * (jac @ jac.T)
         if self.rod:
-            spread = (self._prior * np.hypot(delta[:, 0], delta[:, 1]) * self.geometry.segment_lengths_m / 12.0) ** 2
+            spread = (self._prior * np.hypot(delta[:, 0], delta[:, 1]) * self._arcs.segment_lengths_m / 12.0) ** 2
             r = frames[:-1, :3, :2]
             cov += np.einsum("i,iab,icb->ac", spread, r, r)
         self.tip_cov_m2 = cov

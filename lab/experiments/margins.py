@@ -169,14 +169,14 @@ def measure_margins(plant, config_file: str | None = None, controller: str = "im
 
 
 def main(argv=None) -> int:
-    """``python -m lab.experiments.margins [PLANT] [CONFIG]``: print the margins as JSON."""
+    """``python -m lab.experiments.margins [PLANT] [CONFIG]``: print the margins as JSON (PLANT "" for the default)."""
     import json
     import sys
 
     from sim.plant import Plant
 
     args = sys.argv[1:] if argv is None else argv
-    plant = Plant.from_toml(args[0]) if args else Plant()
+    plant = Plant.from_toml(args[0]) if args and args[0] else Plant()
     print(json.dumps(measure_margins(plant, args[1] if len(args) > 1 else None), indent=1))
     return 0
 

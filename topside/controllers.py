@@ -9,8 +9,9 @@ are applied afterwards by :mod:`topside.tension`, the same for both.
 (phi, theta), with the phi error wrapped to the shortest path. ``ImprovedController`` works in the
 curvature vector ``k = theta (cos phi, sin phi)`` (no singularity at theta = 0 nor at phi = +-pi), with
 a feed-forward from the nominal tendon map and statics, proportional and integral action with
-anti-windup, and a per-segment common-mode shift that holds each segment's least-loaded tendon at a
-pretension (raised on request to stiffen the arm by co-contraction).
+anti-windup, a tip-weight mode (the error along the bend a tip weight gives the arm, held through the
+feed-forward's statics), and a per-segment common-mode shift that holds each segment's least-loaded tendon
+at a pretension (raised on request to stiffen the arm by co-contraction).
 """
 
 from __future__ import annotations
@@ -22,6 +23,9 @@ import numpy as np
 from pcc.geometry import ArmGeometry, to_kappa
 from topside.config import ControlConfig, LimitsConfig, NominalModelConfig
 from topside.small_arrays import clip, row_norms
+
+WEIGHT_BEND_STALE = 1e-3
+"""The tip-weight mode's bend pattern is recomputed when the goal (rad) or the unit gravity moves this far."""
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
@@ -123,6 +127,8 @@ class ImprovedController(Controller):
         self._pinv_at = np.linalg.pinv(-self._a.T)  # (n*n_t, 2n): tau = pinv(-A^T) K k
         self._integral_limit_k = math.radians(control.integral_limit_deg)
         self._tip_weight_p = 0.0
+        self._weight_bend_key: tuple[np.ndarray, np.ndarray] | None = None
+        self._weight_bend_p = np.zeros(2 * n)
         self.tip_weight_N = 0.0
         """The tip-weight integral (N along gravity; see ``control.tip_weight_filter_s``)."""
         self._locked_stiffness = np.diag(self._stiffness) + model.tendon_stiffness_N_per_m * (self._a.T @ self._a)
@@ -199,6 +205,17 @@ class ImprovedController(Controller):
         stretch = tau / self.model.tendon_stiffness_N_per_m
         return geometric - stretch
 
+    def _weight_bend(self, k_d: np.ndarray) -> np.ndarray:
+        """``p = K_lock^-1 J_tip(k_d)^T g`` (2n,), recomputed only when ``k_d`` or the gravity has moved by more than
+        ``WEIGHT_BEND_STALE`` (it follows the slow posture, not the IMU noise)."""
+        key = self._weight_bend_key
+        if (key is None or float(np.max(np.abs(key[0] - k_d))) > WEIGHT_BEND_STALE
+                or float(np.max(np.abs(key[1] - self.gravity))) > WEIGHT_BEND_STALE):
+            _, jac = self.geometry.tip_position_and_jacobian_kappa(k_d)
+            self._weight_bend_p = np.linalg.solve(self._locked_stiffness, jac.T @ self.gravity)
+            self._weight_bend_key = (k_d.copy(), self.gravity.copy())
+        return self._weight_bend_p
+
     def _tip_weight(self, k_d: np.ndarray, error: np.ndarray, dt_s: float) -> None:
         """A weight ``w`` at the tip bends the arm, its tendons held, along ``p = K_lock^-1 J_tip^T g`` (rad per
         N; ``K_lock = K + k_t A^T A``, the nominal bending and tendon stiffness): ``error = -p w``. So
@@ -206,8 +223,7 @@ class ImprovedController(Controller):
         feed-forward holds ``tip_weight_N + tip_weight_gain u``, and the integral follows ``u`` with the time
         constant ``tip_weight_filter_s``, not while a limit cuts a tendon (anti-windup)."""
         c = self.control
-        _, jac = self.geometry.tip_position_and_jacobian_kappa(k_d)
-        p = np.linalg.solve(self._locked_stiffness, jac.T @ self.gravity)
+        p = self._weight_bend(k_d)
         norm = math.sqrt(float(p @ p))
         if norm < 1e-6:  # gravity along a straight arm: a tip weight bends nothing
             self._tip_weight_p = 0.0

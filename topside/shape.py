@@ -16,6 +16,11 @@ the PCC one displaced to first order in ``Delta`` (closed form, two-point Gauss 
 The tip's covariance adds the IMU noise through the PCC position Jacobian and the prior's uncertainty
 (``shape.prior_uncertainty`` of ``Delta``, through ``d tip / d Delta_i = (L_i / 12) R_{i-1}``).
 
+IMU stations (``imu_from_end_m``, ``delta_i``): an IMU on a bead reads the arm ``delta_i`` short of its segment's
+end, where the last gap before it closes the segment's bend. Segment i then bends between IMU i-1 and IMU i: its
+arc is ``L_i - delta_i + delta_{i-1}`` long (``delta_0 = 0``) with the IMUs' relative rotation, and the last IMU's
+bead runs straight ``delta_n`` to the tip (docs/DESIGN.md section 4.3a).
+
 Example: a straight arm under gravity along its axis has ``Delta = 0``: the rod estimate is the PCC one.
 """
 

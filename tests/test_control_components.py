@@ -297,7 +297,7 @@ def test_improved_tip_weight_mode_holds_the_weight_its_bend_shows():
     # locked bend p = K_lock^-1 J^T g per newton. The mode reads that as 2 N not held, adds tip_weight_gain of
     # it at once and integrates it with its time constant; the feed-forward then holds the goal against it.
     ctrl, cfg = _controller(ImprovedController, tip_weight_filter_s=0.3, tip_weight_gain=0.7,
-                            tip_weight_deadband_deg=0.0, reference_rate_deg_s=0.0)
+                            tip_weight_deadband_deg=0.0, tip_weight_after_s=0.0, reference_rate_deg_s=0.0)
     q_d = canonical(degrees_to_q([0, 0, 0], [-40, -10, -35]))
     k_d = to_kappa(q_d)
     _, jac = cfg.geometry.tip_position_and_jacobian_kappa(k_d)
@@ -305,7 +305,8 @@ def test_improved_tip_weight_mode_holds_the_weight_its_bend_shows():
     q = from_kappa(k_d + 2.0 * p.reshape(-1, 2))
     tensions = np.full(12, 3.0)
     free = ctrl.feed_forward(k_d)
-    ctrl.update(q.copy(), q_d, free, tensions, 0.02)
+    ctrl.update(q_d.copy(), q_d, free, tensions, 0.02)  # the goal set, the arm on it
+    ctrl.update(q.copy(), q_d, free, tensions, 0.02)  # the weight lands
     held = 0.7 * 2.0 + 0.02 / 0.3 * 2.0
     assert ctrl.tip_weight_N == pytest.approx(0.02 / 0.3 * 2.0, rel=1e-9)
     # The same feed-forward as an explicit tip force of that weight along gravity.
@@ -319,11 +320,41 @@ def test_improved_tip_weight_mode_holds_the_weight_its_bend_shows():
     ctrl.note_saturation(np.arange(12) == 5)
     ctrl.update(q.copy(), q_d, free, tensions, 0.02)
     assert ctrl.tip_weight_N == before
-    # Inside the dead band, nothing moves; off (filter 0), the feed-forward ignores the bend.
-    quiet, _ = _controller(ImprovedController, tip_weight_filter_s=0.3, tip_weight_deadband_deg=30.0,
-                           reference_rate_deg_s=0.0)
-    quiet.update(q.copy(), q_d, free, tensions, 0.02)
-    assert quiet.tip_weight_N == 0.0
+    # Back on the goal for tip_weight_calm_s, it lets go and keeps what it holds (the weight is still there).
+    ctrl.note_saturation(np.zeros(12, dtype=bool))
+    for _ in range(int(cfg.control.tip_weight_calm_s / 0.02) + 2):
+        ctrl.update(q_d.copy(), q_d, free, tensions, 0.02)
+    assert ctrl._tip_weight_engaged_s is None and ctrl.tip_weight_N == before
+    explicit.set_tip_load(before * ctrl.gravity)  # the integral's share, without the proportional one
+    np.testing.assert_allclose(ctrl.feed_forward(k_d), explicit.feed_forward(k_d), atol=1e-15)
+    # Off (filter 0), the feed-forward ignores the bend.
     off, _ = _controller(ImprovedController, tip_weight_filter_s=0.0, reference_rate_deg_s=0.0)
+    off.update(q_d.copy(), q_d, free, tensions, 0.02)
     off.update(q.copy(), q_d, free, tensions, 0.02)
     np.testing.assert_allclose(off.feed_forward(k_d), free, atol=1e-15)
+
+
+def test_improved_tip_weight_mode_waits_for_a_held_goal_and_a_clear_load():
+    # With the defaults (5 s of a held goal, 2 deg along the weight's bend), a bend while the goal is new, or
+    # one inside 2 deg, is the integral's; the same bend after 5 s of holding is a weight.
+    q_d = canonical(degrees_to_q([0, 0, 0], [-40, -10, -35]))
+    ctrl, cfg = _controller(ImprovedController, reference_rate_deg_s=0.0)
+    k_d = to_kappa(q_d)
+    _, jac = cfg.geometry.tip_position_and_jacobian_kappa(k_d)
+    p = np.linalg.solve(ctrl._locked_stiffness, jac.T @ ctrl.gravity)
+    unit = p / np.linalg.norm(p)
+    tensions, free = np.full(12, 3.0), ctrl.feed_forward(k_d)
+
+    def bent(deg):
+        return from_kappa(k_d + math.radians(deg) * unit.reshape(-1, 2))
+
+    ctrl.update(q_d.copy(), q_d, free, tensions, 0.02)
+    for _ in range(10):
+        ctrl.update(bent(4.0), q_d, free, tensions, 0.02)  # a new goal: not yet held 5 s
+    assert ctrl.tip_weight_N == 0.0
+    for _ in range(int(cfg.control.tip_weight_after_s / 0.02) + 1):
+        ctrl.update(q_d.copy(), q_d, free, tensions, 0.02)
+    ctrl.update(bent(1.5), q_d, free, tensions, 0.02)  # inside the 2 deg that engage it
+    assert ctrl.tip_weight_N == 0.0
+    ctrl.update(bent(4.0), q_d, free, tensions, 0.02)
+    assert ctrl.tip_weight_N > 0.0  # the arm sags along the weight's bend: weight not yet held

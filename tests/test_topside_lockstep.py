@@ -440,9 +440,7 @@ def test_on_the_boat_a_restarted_topside_waits_in_ready_with_the_saved_zero(tmp_
         system.run_for(0.3)
         assert topside.safety.mode == "ACTIVE"
         assert np.max(np.abs(np.asarray(_goals(system)) - goals)) < 100  # 1.5 mm of tendon: no jump
-        # A jump would be degrees; what moves is the law still closing the error it had held the arm at
-        # (0.54 deg on segment 2 with the tip-weight mode, which acts on the 1 deg left along a weight's bend).
-        assert np.max(_kappa_error_deg(np.asarray(system.twin.q), bent_true)) < 0.75
+        assert np.max(_kappa_error_deg(np.asarray(system.twin.q), bent_true)) < 0.5
         system.run_for(2.0)
         assert np.max(_kappa_error_deg(np.asarray(system.twin.q), bent_true)) < 1.0
     finally:

@@ -77,6 +77,14 @@ class ControlConfig:
     mode's proportional action, beside its integral)."""
     tip_weight_deadband_deg: float = 1.0
     """Improved: the error along that bend below which the tip-weight integral holds still."""
+    tip_weight_after_s: float = 5.0
+    """Improved: the tip-weight mode engages only once the goal has been held this long (the arm settled) ..."""
+    tip_weight_engage_deg: float = 2.0
+    """... and the error along a tip weight's bend passes this (a load landing, leaving or a push)."""
+    tip_weight_calm_s: float = 2.0
+    """Improved: it lets go (keeping what it holds) once that error has stayed in the dead band this long ..."""
+    tip_weight_engaged_max_s: float = 10.0
+    """... or after this long engaged: a lasting error that is no weight is the integral's."""
     tip_weight_max_N: float = 15.0
     """Improved: anti-windup bound of the tip-weight integral, either sign."""
     pretension_N: float = 1.5

@@ -127,6 +127,11 @@ class ImprovedController(Controller):
         self._pinv_at = np.linalg.pinv(-self._a.T)  # (n*n_t, 2n): tau = pinv(-A^T) K k
         self._integral_limit_k = math.radians(control.integral_limit_deg)
         self._tip_weight_p = 0.0
+        self._tip_weight_engaged_s: float | None = None
+        self._tip_weight_calm_s = 0.0
+        self._goal_held_s = 0.0
+        self._goal_held = False
+        self._k_goal: np.ndarray | None = None
         self._weight_bend_key: tuple[np.ndarray, np.ndarray] | None = None
         self._weight_bend_p = np.zeros(2 * n)
         self.tip_weight_N = 0.0
@@ -153,6 +158,7 @@ class ImprovedController(Controller):
     def reset(self, tensions_at_zero_N):
         self._integral_k[:] = 0.0
         self.tip_weight_N = self._tip_weight_p = 0.0
+        self._tip_weight_engaged_s = None
         self._error_f = None
         self._error_prev = None
         self._rate_f = None
@@ -188,6 +194,9 @@ class ImprovedController(Controller):
         limit = rate * dt_s
         scale = np.where(norms > limit, limit / np.maximum(norms, 1e-12), 1.0)
         self._k_ref = self._k_ref + step * scale[:, None]
+        self._goal_held = bool(np.all(norms <= limit)) and self._k_goal is not None and np.array_equal(
+            k_goal, self._k_goal)
+        self._k_goal = k_goal.copy()
         return self._k_ref
 
     def feed_forward(self, k_d: np.ndarray) -> np.ndarray:
@@ -216,22 +225,40 @@ class ImprovedController(Controller):
             self._weight_bend_key = (k_d.copy(), self.gravity.copy())
         return self._weight_bend_p
 
-    def _tip_weight(self, k_d: np.ndarray, error: np.ndarray, dt_s: float) -> None:
+    def _tip_weight(self, k_d: np.ndarray, held: bool, error: np.ndarray, dt_s: float) -> None:
         """A weight ``w`` at the tip bends the arm, its tendons held, along ``p = K_lock^-1 J_tip^T g`` (rad per
         N; ``K_lock = K + k_t A^T A``, the nominal bending and tendon stiffness): ``error = -p w``. So
-        ``u = -p . error / p . p`` is the tip weight the command does not yet hold. Outside a dead band the
-        feed-forward holds ``tip_weight_N + tip_weight_gain u``, and the integral follows ``u`` with the time
-        constant ``tip_weight_filter_s``, not while a limit cuts a tendon (anti-windup)."""
+        ``u = -p . error / p . p`` is the tip weight the command does not yet hold.
+
+        The mode answers a load that changes while the goal is held: it engages when the goal has been held for
+        ``tip_weight_after_s`` and the error along ``p`` passes ``tip_weight_engage_deg``. Engaged, outside the
+        dead band, the feed-forward holds ``tip_weight_N + tip_weight_gain u`` and the integral follows ``u``
+        with the time constant ``tip_weight_filter_s`` (not while a limit cuts a tendon: anti-windup). It lets
+        go, keeping ``tip_weight_N``, once the error has stayed in the dead band for ``tip_weight_calm_s``, after
+        ``tip_weight_engaged_max_s`` at most, or when the goal moves: a lasting error that is no weight is the
+        integral ``I``'s."""
         c = self.control
+        self._goal_held_s = self._goal_held_s + dt_s if held else 0.0
         p = self._weight_bend(k_d)
         norm = math.sqrt(float(p @ p))
-        if norm < 1e-6:  # gravity along a straight arm: a tip weight bends nothing
-            self._tip_weight_p = 0.0
+        self._tip_weight_p = 0.0
+        if norm < 1e-6 or not held:  # (gravity along a straight arm: a tip weight bends nothing)
+            self._tip_weight_engaged_s = None
             return
         along = float(p @ error) / norm  # rad of curvature along the weight's bend
         band = math.radians(c.tip_weight_deadband_deg)
+        engaged = self._tip_weight_engaged_s
+        if engaged is None:
+            if self._goal_held_s < c.tip_weight_after_s or abs(along) <= math.radians(c.tip_weight_engage_deg):
+                return
+            engaged = 0.0
+            self._tip_weight_calm_s = 0.0
+        self._tip_weight_engaged_s = engaged + dt_s
+        self._tip_weight_calm_s = self._tip_weight_calm_s + dt_s if abs(along) <= band else 0.0
+        if self._tip_weight_calm_s >= c.tip_weight_calm_s or engaged >= c.tip_weight_engaged_max_s:
+            self._tip_weight_engaged_s = None
+            return
         if abs(along) <= band:
-            self._tip_weight_p = 0.0
             return
         unheld_N = -math.copysign(abs(along) - band, along) / norm
         self._tip_weight_p = c.tip_weight_gain * unheld_N
@@ -270,7 +297,7 @@ class ImprovedController(Controller):
         scale[self.saturated.reshape(self.geometry.n_segments, -1).any(axis=1).repeat(2)] = 0.0
         self._integral_k += c.ki_per_s * dt_s * error * scale
         if c.tip_weight_filter_s > 0.0:
-            self._tip_weight(k_d, raw_error, dt_s)
+            self._tip_weight(k_d, self._goal_held, raw_error, dt_s)
         # Anti-windup: bound each segment's integral curvature vector.
         per_seg = self._integral_k.reshape(-1, 2)
         norms = row_norms(per_seg)

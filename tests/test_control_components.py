@@ -358,3 +358,27 @@ def test_improved_tip_weight_mode_waits_for_a_held_goal_and_a_clear_load():
     assert ctrl.tip_weight_N == 0.0
     ctrl.update(bent(4.0), q_d, free, tensions, 0.02)
     assert ctrl.tip_weight_N > 0.0  # the arm sags along the weight's bend: weight not yet held
+
+
+def test_improved_tip_weight_mode_lets_a_lasting_error_go_to_the_integral():
+    # An error along the weight's bend that the mode does not take away within tip_weight_engaged_max_s
+    # (here the arm stuck 4 deg off): it lets go, keeps what it holds, and stays off until the error has been
+    # back inside the 2 deg that engage it.
+    q_d = canonical(degrees_to_q([0, 0, 0], [-40, -10, -35]))
+    ctrl, cfg = _controller(ImprovedController, reference_rate_deg_s=0.0, tip_weight_after_s=0.0)
+    k_d = to_kappa(q_d)
+    _, jac = cfg.geometry.tip_position_and_jacobian_kappa(k_d)
+    p = np.linalg.solve(ctrl._locked_stiffness, jac.T @ ctrl.gravity)
+    stuck = from_kappa(k_d + math.radians(4.0) * (p / np.linalg.norm(p)).reshape(-1, 2))
+    tensions, free = np.full(12, 3.0), ctrl.feed_forward(k_d)
+    ctrl.update(q_d.copy(), q_d, free, tensions, 0.02)
+    for _ in range(int(cfg.control.tip_weight_engaged_max_s / 0.02) + 5):
+        ctrl.update(stuck.copy(), q_d, free, tensions, 0.02)
+    kept = ctrl.tip_weight_N
+    assert kept > 0.0 and ctrl._tip_weight_engaged_s is None
+    for _ in range(50):
+        ctrl.update(stuck.copy(), q_d, free, tensions, 0.02)
+    assert ctrl.tip_weight_N == kept and ctrl._tip_weight_engaged_s is None  # not again while it lasts
+    ctrl.update(q_d.copy(), q_d, free, tensions, 0.02)  # back inside: re-armed
+    ctrl.update(stuck.copy(), q_d, free, tensions, 0.02)
+    assert ctrl._tip_weight_engaged_s is not None

@@ -84,7 +84,8 @@ class ControlConfig:
     tip_weight_calm_s: float = 2.0
     """Improved: it lets go (keeping what it holds) once that error has stayed in the dead band this long ..."""
     tip_weight_engaged_max_s: float = 10.0
-    """... or after this long engaged: a lasting error that is no weight is the integral's."""
+    """... or after this long engaged, and then not again until that error is back inside the engaging level: a
+    lasting error that is no weight is the integral's."""
     tip_weight_max_N: float = 15.0
     """Improved: anti-windup bound of the tip-weight integral, either sign."""
     pretension_N: float = 1.5

@@ -128,6 +128,7 @@ class ImprovedController(Controller):
         self._integral_limit_k = math.radians(control.integral_limit_deg)
         self._tip_weight_p = 0.0
         self._tip_weight_engaged_s: float | None = None
+        self._tip_weight_armed = True
         self._tip_weight_calm_s = 0.0
         self._goal_held_s = 0.0
         self._goal_held = False
@@ -235,8 +236,8 @@ class ImprovedController(Controller):
         dead band, the feed-forward holds ``tip_weight_N + tip_weight_gain u`` and the integral follows ``u``
         with the time constant ``tip_weight_filter_s`` (not while a limit cuts a tendon: anti-windup). It lets
         go, keeping ``tip_weight_N``, once the error has stayed in the dead band for ``tip_weight_calm_s``, after
-        ``tip_weight_engaged_max_s`` at most, or when the goal moves: a lasting error that is no weight is the
-        integral ``I``'s."""
+        ``tip_weight_engaged_max_s`` at most (then not again until the error has been back inside the engaging
+        level), or when the goal moves: a lasting error that is no weight is the integral ``I``'s."""
         c = self.control
         self._goal_held_s = self._goal_held_s + dt_s if held else 0.0
         p = self._weight_bend(k_d)
@@ -244,12 +245,16 @@ class ImprovedController(Controller):
         self._tip_weight_p = 0.0
         if norm < 1e-6 or not held:  # (gravity along a straight arm: a tip weight bends nothing)
             self._tip_weight_engaged_s = None
+            self._tip_weight_armed = True
             return
         along = float(p @ error) / norm  # rad of curvature along the weight's bend
         band = math.radians(c.tip_weight_deadband_deg)
+        clear = abs(along) > math.radians(c.tip_weight_engage_deg)
         engaged = self._tip_weight_engaged_s
         if engaged is None:
-            if self._goal_held_s < c.tip_weight_after_s or abs(along) <= math.radians(c.tip_weight_engage_deg):
+            # Re-armed once the error is back inside the engaging level (after a let-go at the time limit).
+            self._tip_weight_armed = self._tip_weight_armed or not clear
+            if self._goal_held_s < c.tip_weight_after_s or not clear or not self._tip_weight_armed:
                 return
             engaged = 0.0
             self._tip_weight_calm_s = 0.0
@@ -257,6 +262,7 @@ class ImprovedController(Controller):
         self._tip_weight_calm_s = self._tip_weight_calm_s + dt_s if abs(along) <= band else 0.0
         if self._tip_weight_calm_s >= c.tip_weight_calm_s or engaged >= c.tip_weight_engaged_max_s:
             self._tip_weight_engaged_s = None
+            self._tip_weight_armed = engaged < c.tip_weight_engaged_max_s
             return
         if abs(along) <= band:
             return

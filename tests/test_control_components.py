@@ -335,10 +335,10 @@ def test_improved_tip_weight_mode_holds_the_weight_its_bend_shows():
 
 
 def test_improved_tip_weight_mode_waits_for_a_held_goal_and_a_clear_load():
-    # With the defaults (5 s of a held goal, 2 deg along the weight's bend), a bend while the goal is new, or
+    # With the default levels (5 s of a held goal, 2 deg along the weight's bend), a bend while the goal is new, or
     # one inside 2 deg, is the integral's; the same bend after 5 s of holding is a weight.
     q_d = canonical(degrees_to_q([0, 0, 0], [-40, -10, -35]))
-    ctrl, cfg = _controller(ImprovedController, reference_rate_deg_s=0.0)
+    ctrl, cfg = _controller(ImprovedController, reference_rate_deg_s=0.0, tip_weight_filter_s=0.5)
     k_d = to_kappa(q_d)
     _, jac = cfg.geometry.tip_position_and_jacobian_kappa(k_d)
     p = np.linalg.solve(ctrl._locked_stiffness, jac.T @ ctrl.gravity)
@@ -365,7 +365,8 @@ def test_improved_tip_weight_mode_lets_a_lasting_error_go_to_the_integral():
     # (here the arm stuck 4 deg off): it lets go, keeps what it holds, and stays off until the error has been
     # back inside the 2 deg that engage it.
     q_d = canonical(degrees_to_q([0, 0, 0], [-40, -10, -35]))
-    ctrl, cfg = _controller(ImprovedController, reference_rate_deg_s=0.0, tip_weight_after_s=0.0)
+    ctrl, cfg = _controller(ImprovedController, reference_rate_deg_s=0.0, tip_weight_after_s=0.0,
+                            tip_weight_filter_s=0.5)
     k_d = to_kappa(q_d)
     _, jac = cfg.geometry.tip_position_and_jacobian_kappa(k_d)
     p = np.linalg.solve(ctrl._locked_stiffness, jac.T @ ctrl.gravity)

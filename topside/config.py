@@ -67,11 +67,13 @@ class ControlConfig:
     segment."""
     integral_limit_deg: float = 60.0
     """Improved: anti-windup bound of each segment's integral curvature vector."""
-    tip_weight_filter_s: float = 0.5
+    tip_weight_filter_s: float = 0.0
     """Improved: time constant (s) with which the tip-weight integral follows the (unfiltered) curvature error
     along the bend a weight at the tip gives the arm with its tendons held (0 = off). What it integrates, a tip
     weight in newtons along the measured gravity, goes through the feed-forward's statics: the tendon tension
-    and stretch that hold the goal under it (docs/DESIGN.md section 4.4)."""
+    and stretch that hold the goal under it (docs/DESIGN.md section 4.4). Off by default: it cuts a 300 g
+    peak by a third on the bead twin, but keeps what it took for a weight after a push or a servo fault
+    (measured in docs/EXPERIMENTS.md); 0.5 is the setting measured there."""
     tip_weight_gain: float = 0.3
     """Improved: the share of the tip weight not yet held that the feed-forward adds at once (the tip-weight
     mode's proportional action, beside its integral)."""

@@ -20,26 +20,20 @@ MOUNTS = [rotation_from_rpy_deg(7.0, -5.0, 80.0), rotation_from_rpy_deg(-8.0, 6.
           rotation_from_rpy_deg(9.0, 7.0, 73.0)]
 
 
-def _fine_chain(geometry: ArmGeometry, k: np.ndarray, delta: np.ndarray, pieces: int = 200):
-    """A rod whose curvature vector runs linearly along each segment: ``k + (s / L - 1/2) delta``, as a fine
-    PCC chain. Returns the frames of every piece end."""
-    ks = [(k[i] + ((j + 0.5) / pieces - 0.5) * delta[i]) / pieces for i in range(geometry.n_segments)
-          for j in range(pieces)]
-    fine = ArmGeometry(geometry.n_segments * pieces, np.repeat(geometry.segment_lengths_m / pieces, pieces),
-                       geometry.tendons_per_segment, geometry.tendon_angles_rad, geometry.tendon_radius_m)
-    return fine.frames_kappa(np.array(ks))
-
-
-def _fine_rod(geometry: ArmGeometry, arcs_m, k: np.ndarray, delta: np.ndarray, straight_m: float,
+def _fine_rod(geometry: ArmGeometry, arcs_m, k: np.ndarray, delta: np.ndarray, straight_m: float = 0.0,
               pieces: int = 200):
-    """Frames of a rod whose segment ``i`` bends along an arc of length ``arcs_m[i]`` with the curvature vector
-    ``k_i + (f - 1/2) Delta_i`` (fraction ``f`` of it), and runs straight for ``straight_m`` after the last."""
+    """Frames of every piece end of a fine PCC chain standing for a rod whose segment ``i`` bends along an arc
+    of length ``arcs_m[i]`` with the curvature vector ``k_i + (f - 1/2) Delta_i`` (fraction ``f`` of it), and
+    runs straight for ``straight_m`` after the last."""
     ks = [(k[i] + ((j + 0.5) / pieces - 0.5) * delta[i]) / pieces for i in range(geometry.n_segments)
           for j in range(pieces)]
-    lengths = [*np.repeat(np.asarray(arcs_m, dtype=float) / pieces, pieces), straight_m]
+    lengths = list(np.repeat(np.asarray(arcs_m, dtype=float) / pieces, pieces))
+    if straight_m > 0.0:
+        lengths.append(straight_m)
+        ks.append((0.0, 0.0))
     fine = ArmGeometry(len(lengths), np.array(lengths), geometry.tendons_per_segment, geometry.tendon_angles_rad,
                        geometry.tendon_radius_m)
-    return fine.frames_kappa(np.array([*ks, (0.0, 0.0)]))
+    return fine.frames_kappa(np.array(ks))
 
 
 def _readings(base_world: np.ndarray, tip_rotations) -> np.ndarray:
@@ -54,7 +48,7 @@ def test_rod_estimate_recovers_a_sagging_non_pcc_arm_from_imu_data():
     k = np.radians([[25.0, 5.0], [-10.0, 20.0], [15.0, -5.0]])
     delta = rod.gradients(k.tolist(), GRAVITY, geometry.frames_kappa(k).tolist())
     assert np.max(np.abs(delta)) > math.radians(8.0)  # a clearly non-PCC shape
-    frames = _fine_chain(geometry, k, delta)
+    frames = _fine_rod(geometry, geometry.segment_lengths_m, k, delta)
     truth_tip = frames[-1, :3, 3]
     tips = [frames[200 * (i + 1), :3, :3] for i in range(3)]
     base_world = rotation_from_rpy_deg(0.0, 0.0, 30.0)

@@ -195,9 +195,10 @@ class ImprovedController(Controller):
         limit = rate * dt_s
         scale = np.where(norms > limit, limit / np.maximum(norms, 1e-12), 1.0)
         self._k_ref = self._k_ref + step * scale[:, None]
-        self._goal_held = bool(np.all(norms <= limit)) and self._k_goal is not None and np.array_equal(
-            k_goal, self._k_goal)
-        self._k_goal = k_goal.copy()
+        if self.control.tip_weight_filter_s > 0.0:  # whether the goal is held: the tip-weight mode's gate
+            self._goal_held = bool(np.all(norms <= limit)) and self._k_goal is not None and np.array_equal(
+                k_goal, self._k_goal)
+            self._k_goal = k_goal.copy()
         return self._k_ref
 
     def feed_forward(self, k_d: np.ndarray) -> np.ndarray:

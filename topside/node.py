@@ -268,7 +268,8 @@ class TopsideNode:
         # the observer runs after the goals are written (the same inputs, so the same estimate), off the path
         # from the IMU batch to the servos.
         ahead = self.config.load.feedforward
-        self.controller.set_gravity(self.estimator.gravity_in_base(self._base_quat))
+        if self.config.control.tip_weight_filter_s > 0.0:  # the only user of the law's gravity
+            self.controller.set_gravity(self.estimator.gravity_in_base(self._base_quat))
         if ahead:
             self.controller.set_tip_load(self._observe_load(now_s, dt))
         self._command(now_s, dt)

@@ -91,7 +91,7 @@ def run(quick: bool = False) -> dict[str, float]:
 
     # The rod (beyond-PCC) estimate: the PCC estimate, then the statics prior's backbone, tip and covariance.
     config = TopsideConfig()
-    shape = ShapeEstimator(geom, ArmModel.from_config(config), imu_from_end_m=config.shape.imu_from_end_m[0])
+    shape = ShapeEstimator(geom, ArmModel.from_config(config), imu_from_end_m=config.shape.imu_from_end_m)
     gravity = np.array([math.sin(math.radians(37.0)), 0.0, -math.cos(math.radians(37.0))])
 
     def est_and_shape() -> None:

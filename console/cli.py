@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 from console.colors import TensionLimits
 from pcc import ArmGeometry, GeometryError
 from protocol.cli_args import add_transport_arguments, transport_from_args
-from protocol.runtime import stop_on_signals
+from protocol.runtime import stop_on_signals, wait_until_stopped
 
 if TYPE_CHECKING:
     from console.app import ConsoleConfig
@@ -105,7 +105,7 @@ def run_console(args: argparse.Namespace) -> int:
         taken = f" (port {config.port} is taken)" if console.port != config.port else ""
         print(f"topside console: arm {config.arm_id} on {console.url}{taken}", flush=True)
         try:
-            stop.wait()
+            wait_until_stopped(stop)
         finally:
             console.close()
     return 0

@@ -29,6 +29,10 @@ def stop_on_signals() -> Iterator[threading.Event]:
     """An event set by SIGINT or SIGTERM while the block runs (the previous handlers restored after).
 
     Example: ``with stop_on_signals() as stop: stop.wait(1.0)`` returns early on Ctrl-C.
+
+    The main thread must wait on it in slices (as :func:`wait_until_stopped` does), never with
+    ``stop.wait()`` alone: the kernel may hand the signal to another thread, and Python then runs the
+    handler only when the main thread next wakes, which an untimed wait never does.
     """
     stop = threading.Event()
 
@@ -42,6 +46,12 @@ def stop_on_signals() -> Iterator[threading.Event]:
     finally:
         for sig, old in previous.items():
             signal.signal(sig, old)
+
+
+def wait_until_stopped(stop: threading.Event, poll_s: float = 0.2) -> None:
+    """Block the main thread until ``stop`` is set, waking every ``poll_s`` so that signal handlers run."""
+    while not stop.wait(poll_s):
+        pass
 
 
 @dataclass

@@ -237,3 +237,22 @@ def test_ablate_refuses_a_pcc_plant_in_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--ablate needs a bead plant" in err and err.count("\n") == 1
     assert not (tmp_path / "out").exists()
+
+
+def test_the_zenoh_runs_topside_is_told_how_the_twin_is_built_and_keeps_every_key_of_its_file(tmp_path):
+    import tomllib
+
+    from lab.experiments.runner_zenoh import operator_config_file
+    from sim.plant import Plant
+    from topside.config import load_config
+
+    toml = tmp_path / "mine.toml"
+    toml.write_text('arm_id = "a7"\n\n[control]\nkd_s = 0.45\n\n[shape]\nprior_uncertainty = 0.2\n')
+    pcc = load_config(operator_config_file(toml, pcc_plant(), tmp_path))
+    assert (pcc.arm_id, pcc.control.kd_s, pcc.shape.prior_uncertainty) == ("a7", 0.45, 0.2)
+    assert pcc.shape.model == "pcc" and pcc.shape.imu_from_end_m == (0.0, 0.0, 0.0)
+    beads = Plant()
+    half_link = 0.5 * beads.geometry.segment_length_m[0] / beads.beads.links_per_segment
+    written = operator_config_file(None, beads, tmp_path)
+    assert load_config(written).shape.imu_from_end_m == pytest.approx((half_link, half_link, 0.0))
+    assert set(tomllib.loads(written.read_text())) == {"shape"}

@@ -4,13 +4,16 @@
     subsea-node --sim --connect tcp/127.0.0.1:P
     topside run --sim --servo-port DIR/servo --auto-zero --connect tcp/127.0.0.1:P --controller C
 
-The driver subscribes to ``ArmState`` (estimate and goal) and ``SimTruth`` (twin truth); each ArmState
+The topside runs on :func:`operator_config_file`: the given TOML (or the defaults) with what the twin's
+operator knows of how the twin is built (``lab.harness.twin_operator_config``), as the lockstep runs do. The
+driver subscribes to ``ArmState`` (estimate and goal) and ``SimTruth`` (twin truth); each ArmState
 is paired with the latest truth. The processes are stopped (SIGINT, then SIGKILL) on close, always.
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import math
 import signal
@@ -19,7 +22,9 @@ import sys
 import tempfile
 import threading
 import time
+import tomllib
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -35,6 +40,44 @@ READY_TIMEOUT_S = 40.0
 """Wall-clock seconds allowed for the processes to start, zero the arm and reach ACTIVE."""
 STOP_TIMEOUT_S = 5.0
 ARM_ID = "arm0"
+
+
+def operator_config_file(config_file: str | Path | None, plant: Plant, folder: Path) -> Path:
+    """Write ``folder/topside.toml``: ``config_file`` (every key kept; the defaults for None) with its
+    ``[shape]`` model and IMU stations as ``lab.harness.twin_operator_config`` gives them for ``plant``."""
+    from lab.harness import twin_operator_config
+    from topside.config import load_config
+
+    data: dict[str, Any] = {}
+    if config_file is not None:
+        with open(config_file, "rb") as f:
+            data = tomllib.load(f)
+    shape = twin_operator_config(load_config(config_file), plant).shape
+    data["shape"] = {**data.get("shape", {}), "model": shape.model, "imu_from_end_m": list(shape.imu_from_end_m)}
+    path = folder / "topside.toml"
+    path.write_text(_toml(data))
+    return path
+
+
+def _toml(data: dict[str, Any], prefix: str = "") -> str:
+    """A TOML document of nested tables of strings, booleans, numbers and lists of them."""
+    def value(v: Any) -> str:
+        if isinstance(v, str):
+            return json.dumps(v)  # a JSON string is a TOML basic string
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, int | float):
+            return repr(v)
+        if isinstance(v, list | tuple):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        raise TypeError(f"{prefix or 'top level'}: cannot write {v!r} as TOML")
+
+    lines = [f"{json.dumps(k)} = {value(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    for k, v in data.items():
+        if isinstance(v, dict):
+            name = f"{prefix}.{json.dumps(k)}" if prefix else json.dumps(k)
+            lines += ["", f"[{name}]", _toml(v, name).rstrip("\n")]
+    return "\n".join(lines) + "\n"
 
 
 def _exe(name: str) -> str:
@@ -86,6 +129,7 @@ class ZenohDriver:
         self.log_dir = log_dir
         plant_file = work / "plant.toml"
         plant_file.write_text(dump_default_toml(self.plant))
+        config_file = operator_config_file(self.config_file, self.plant, work)
         link = work / "servo"
         port = free_port()
         endpoint = f"tcp/127.0.0.1:{port}"
@@ -96,7 +140,7 @@ class ZenohDriver:
                                     "--log-level", "WARNING"])
         self._spawn("topside", [_exe("topside"), "run", "--sim", "--servo-port", str(link), "--auto-zero",
                                 "--connect", endpoint, "--arm-id", ARM_ID, "--controller", self.controller,
-                                *(["--config", str(self.config_file)] if self.config_file else [])])
+                                "--config", str(config_file)])
         if self.console_port is not None:
             self._spawn("console", [_exe("topside"), "console", "--port", str(self.console_port), "--connect",
                                     endpoint, "--arm-id", ARM_ID])

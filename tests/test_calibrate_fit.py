@@ -66,3 +66,65 @@ def test_calibration_recovers_stiffness_routing_tendon_stiffness_heading_errors_
         assert abs(math.degrees(math.hypot(a_rad, b_rad)) - amplitude) < 1.0
     k_check = to_kappa(np.radians([[60.0, 30.0], [-120.0, 20.0], [10.0, 35.0]]))
     assert np.degrees(np.abs(zeroed.estimate_kappa(_readings(geometry, k_check)) - k_check)).max() < 0.2
+
+
+CHAIN_TWIST = -0.09
+"""A bead chain's own twist per segment, ``c kx ky`` (rad): alternating hinges do not commute."""
+
+
+def _twisting_readings(k: np.ndarray) -> np.ndarray:
+    """What the IMUs read (with their compass errors) on an arm whose segments twist by ``CHAIN_TWIST kx ky``
+    about their tips' axes."""
+    from scipy.spatial.transform import Rotation
+
+    rot = np.eye(3)
+    out = []
+    for i, (kx, ky) in enumerate(k):
+        bend = Rotation.from_rotvec([-ky, kx, 0.0]).as_matrix()
+        rot = rot @ bend @ rotation_from_rpy_deg(0.0, 0.0, math.degrees(CHAIN_TWIST * kx * ky))
+        reading = BASE_WORLD @ rot @ MOUNTS[i]
+        amplitude, phase = np.radians(HEADING_ERROR_DEG[i])
+        error = amplitude * math.sin(math.atan2(reading[1, 0], reading[0, 0]) + phase)
+        out.append(rotation_to_quaternion(rotation_from_rpy_deg(0.0, 0.0, math.degrees(error)) @ reading))
+    return np.array(out)
+
+
+def test_on_an_arm_that_twists_by_itself_the_zero_stays_in_the_plane_gravity_sags_it_in(monkeypatch):
+    # The twist left after the first fit is mostly the chain's own and the compass errors', which the fit holds
+    # near zero on such an arm; weighted at its own size it pulled the zero across the sag's plane (3 deg here,
+    # 3.5 on the pitched bead twin). Gravity bends a slack arm in that plane only.
+    import topside.calibrate as calibrate
+
+    config = TopsideConfig()
+    nominal = ArmModel.from_config(config)
+    true = ArmModel((0.63, 0.42, 0.315), (0.525,) * 3, 2400.0, 0.0, (0.0, 0.0, 0.0))
+    geometry = config.geometry
+    gravity = BASE_WORLD.T @ [0.0, 0.0, -1.0]
+    k_zero = sag(geometry, true, gravity, np.zeros(12)).k
+    a = geometry.tendon_jacobian_kappa()
+    rng = np.random.default_rng(3)
+    samples = []
+    for posture in POSTURES[1:]:
+        k = to_kappa(np.radians(np.asarray(posture, dtype=float)))
+        moment = (np.repeat(true.bending_stiffness_Nm_per_rad, 2) * k.reshape(-1)
+                  - gravity_forces(geometry, k, gravity, true.wet_weight_N).reshape(-1))
+        tau = np.linalg.pinv(-a.T) @ moment
+        tau = (tau.reshape(3, 4) - tau.reshape(3, 4).min(axis=1, keepdims=True) + 5.0).reshape(-1)
+        friction = rng.normal(0.0, 1.5, tau.shape)  # the beads' friction: what the statics cannot tell apart
+        samples.append(Sample(_twisting_readings(k), None, tau + friction,
+                              a @ (k - k_zero).reshape(-1) - tau / 2400.0))
+
+    def fitted_zero() -> np.ndarray:
+        estimator = Estimator(geometry, base_quat_wxyz=rotation_to_quaternion(BASE_WORLD))
+        estimator.zero(_twisting_readings(k_zero))
+        _, zeroed, report = fit(geometry, estimator, samples, nominal, gravity, np.zeros(12))
+        assert report["arm_twists"]
+        return zeroed.k_zero
+
+    across = np.array([-gravity[1], gravity[0]]) / math.hypot(gravity[0], gravity[1])
+    now = fitted_zero()
+    assert np.degrees(np.abs(now @ across)).max() < 0.5
+    monkeypatch.setattr(calibrate, "ZERO_ACROSS_RAD", calibrate.K_ZERO_PRIOR_RAD)
+    monkeypatch.setattr(calibrate, "ARM_TWIST_SCALE", 1.0)
+    before = fitted_zero()  # what the fit did before
+    assert np.degrees(np.abs(before @ across)).max() > 2.0

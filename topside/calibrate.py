@@ -12,7 +12,11 @@ settles), averaging the last ``AVERAGE_S`` of each: tip and base quaternions, te
    own z axis, ``/ TWIST_SCALE_RAD``): a bend has none, and a wrong zero tilts the mountings so that the bent
    postures show one. That is what pins ``k_zero``: friction leaves the statics of a sag uncertain by
    ``D_i / K_i`` (11 deg on segment 1 of a soft, rough arm), the twist is measured to a tenth of a degree.
-   Weak priors pull toward the nominal values and the predicted sag;
+   Weak priors pull toward the nominal values and the predicted sag, the zero's weak within the plane of the
+   base axis and gravity (``K_ZERO_PRIOR_RAD``: friction holds a sag short of its full size) and tight across
+   it (``ZERO_ACROSS_RAD``: gravity bends a slack arm in that plane only). An arm that twists by itself (the
+   twist left after a first fit above ``TWIST_LIMIT_DEG``: a bead chain) is fitted again with the twist
+   weighted at ``ARM_TWIST_SCALE`` times what is left of it and the heading errors held near zero.
    Each tip IMU's heading error ``a sin h + b cos h`` (``h`` its heading; ``Estimator.heading_error``) is
    fitted with them: it too shows as twist and curvature that the bends do not explain. The tip IMUs' common
    heading offset (``Estimator.heading_offset_rad``) is the zero's, taken again at each fitted ``k_zero``:
@@ -55,6 +59,17 @@ TWIST_SCALE_RAD = math.radians(0.1)
 HEADING_PRIOR_RAD = math.radians(3.0)
 """Prior scale of each IMU's heading-error amplitudes."""
 TWIST_LIMIT_DEG = 0.3
+ARM_TWIST_SCALE = 3.0
+"""On an arm that twists by itself, the twist is weighted at this many times the RMS the first fit leaves of
+it: most of what is left is the arm's own twist, not a zero error, and at its own RMS it pulled the zero off
+the sag's plane by 3.5 deg on the pitched bead plant (docs/EXPERIMENTS.md)."""
+K_ZERO_PRIOR_RAD = 0.3
+"""The zero's prior width about the predicted sag, within the sag's plane (the friction band's scale)."""
+ZERO_ACROSS_RAD = math.radians(0.3)
+"""The zero's prior width across the plane of the base axis and gravity: gravity bends a slack arm in that
+plane only, so the zero leaves it by no more than friction kept of the arm's bends before."""
+SAG_PLANE_MIN_DEG = 5.0
+"""Gravity closer than this to the base axis defines no sag plane (the zero's prior is then the same all round)."""
 """Twist left after the fit beyond which the arm is taken to twist by itself (see :func:`fit`)."""
 ROUTING_GRID = np.linspace(0.0, 0.5, 11)
 """Proximal routing radii tried, as fractions of the tendon radius."""
@@ -120,11 +135,27 @@ def _geometry_with(geometry: ArmGeometry, r_p: float) -> ArmGeometry:
                        g.tendon_radius_m, r_p)
 
 
+def _sag_plane_axes(gravity_base: np.ndarray, n: int) -> np.ndarray:
+    """(n, 2, 2): per segment, the unit curvature directions along and across the plane of the base axis and
+    gravity, in which alone gravity bends a slack arm (identity rows when gravity is within
+    ``SAG_PLANE_MIN_DEG`` of the base axis: no such plane)."""
+    g = np.asarray(gravity_base, dtype=float)
+    horizontal = math.hypot(g[0], g[1])
+    if horizontal < math.sin(math.radians(SAG_PLANE_MIN_DEG)) * float(np.linalg.norm(g)):
+        return np.tile(np.eye(2), (n, 1, 1))
+    u = g[:2] / horizontal
+    return np.tile(np.array([u, [-u[1], u[0]]]), (n, 1, 1))
+
+
 def _statics_fit(geometry, estimator: Estimator, samples: list[Sample], model: ArmModel, k_prior: np.ndarray,
                  iterations: int = 8, twist_scale_rad: float = TWIST_SCALE_RAD,
-                 heading_prior_rad: float = HEADING_PRIOR_RAD) -> tuple[np.ndarray, dict]:
+                 heading_prior_rad: float = HEADING_PRIOR_RAD, gravity_at_zero: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, dict]:
     """Step 1 of the module docstring; returns the parameter vector and the residual RMS before / after."""
     n = geometry.n_segments
+    axes = _sag_plane_axes(np.array([0.0, 0.0, -1.0]) if gravity_at_zero is None else gravity_at_zero, n)
+    planar = not np.allclose(axes, np.eye(2))
+    zero_scale = np.array([K_ZERO_PRIOR_RAD, ZERO_ACROSS_RAD if planar else K_ZERO_PRIOR_RAD])
     k_nom = np.log(np.asarray(model.bending_stiffness_Nm_per_rad, dtype=float))
     w_nom = math.log(float(np.mean(model.wet_weight_N)))
     q_t = [tendon_forces(geometry, s.tensions_N).reshape(-1) for s in samples]
@@ -143,7 +174,8 @@ def _statics_fit(geometry, estimator: Estimator, samples: list[Sample], model: A
             if not statics_only:
                 out.append(estimator.twist_rad(s.tips, base_imu_wxyz=s.base) / twist_scale_rad)
         if not statics_only:
-            out.append((x[:2 * n] - k_prior.reshape(-1)) / 0.3)
+            off = (x[:2 * n] - k_prior.reshape(-1)).reshape(n, 2)
+            out.append((np.einsum("iab,ib->ia", axes, off) / zero_scale).reshape(-1))
             out.append((x[2 * n:3 * n] - k_nom) / 0.7)
             out.append(np.array([(x[3 * n] - w_nom) / 0.7]))
             out.append(x[3 * n + 1:] / heading_prior_rad)
@@ -205,14 +237,15 @@ def fit(geometry: ArmGeometry, estimator: Estimator, samples: list[Sample], mode
     n = geometry.n_segments
     prior = sag(_geometry_with(geometry, model.proximal_routing_radius_m), model, gravity_at_zero,
                 tensions_at_zero).k
-    x, report = _statics_fit(_geometry_with(geometry, model.proximal_routing_radius_m), est, samples, model, prior)
-    scales = {}
+    scales = {"gravity_at_zero": gravity_at_zero}
+    x, report = _statics_fit(_geometry_with(geometry, model.proximal_routing_radius_m), est, samples, model, prior,
+                             **scales)
     if report["twist_rms_after_deg"] > TWIST_LIMIT_DEG:
         # The arm twists by itself (a bead chain under load does): the twist no longer tells a zero or heading
         # error apart, so it is weighted by what is left of it and the heading errors are held near zero.
         est.heading_error[:] = 0.0
-        scales = {"twist_scale_rad": math.radians(report["twist_rms_after_deg"]),
-                  "heading_prior_rad": math.radians(0.3)}
+        scales.update(twist_scale_rad=ARM_TWIST_SCALE * math.radians(report["twist_rms_after_deg"]),
+                      heading_prior_rad=math.radians(0.3))
         x, report = _statics_fit(_geometry_with(geometry, model.proximal_routing_radius_m), est, samples, model,
                                  prior, **scales)
     k_zero = x[:2 * n].reshape(n, 2)
@@ -226,7 +259,7 @@ def fit(geometry: ArmGeometry, estimator: Estimator, samples: list[Sample], mode
         r_p, k_t = model.proximal_routing_radius_m, model.tendon_stiffness_N_per_m
     fitted = ArmModel(tuple(np.exp(x[2 * n:3 * n]).round(4).tolist()), (round(math.exp(x[3 * n]), 4),) * n,
                       round(k_t, 1), round(r_p, 5), model.friction_moment_Nm)
-    report.update({"postures": len(samples), "tendon_rms_N": tendon_rms, "arm_twists": bool(scales),
+    report.update({"postures": len(samples), "tendon_rms_N": tendon_rms, "arm_twists": "twist_scale_rad" in scales,
                    "before": _model_dict(model), "after": _model_dict(fitted),
                    "k_zero_deg": np.degrees(k_zero).round(3).tolist(),
                    "k_zero_change_deg": np.degrees(k_zero - estimator.k_zero).round(3).tolist(),

@@ -14,7 +14,8 @@ settles), averaging the last ``AVERAGE_S`` of each: tip and base quaternions, te
    ``D_i / K_i`` (11 deg on segment 1 of a soft, rough arm), the twist is measured to a tenth of a degree.
    Weak priors pull toward the nominal values and the predicted sag, the zero's weak within the plane of the
    base axis and gravity (``K_ZERO_PRIOR_RAD``: friction holds a sag short of its full size) and tight across
-   it (``ZERO_ACROSS_RAD``: gravity bends a slack arm in that plane only). An arm that twists by itself (the
+   it (``ZERO_ACROSS_RAD``: gravity bends a slack arm in that plane only), tight all round when gravity is
+   along the base axis (it bends a slack arm in no direction). An arm that twists by itself (the
    twist left after a first fit above ``TWIST_LIMIT_DEG``: a bead chain) is fitted again with the twist
    weighted at ``ARM_TWIST_SCALE`` times what is left of it and the heading errors held near zero.
    Each tip IMU's heading error ``a sin h + b cos h`` (``h`` its heading; ``Estimator.heading_error``) is
@@ -67,9 +68,11 @@ K_ZERO_PRIOR_RAD = 0.3
 """The zero's prior width about the predicted sag, within the sag's plane (the friction band's scale)."""
 ZERO_ACROSS_RAD = math.radians(0.3)
 """The zero's prior width across the plane of the base axis and gravity: gravity bends a slack arm in that
-plane only, so the zero leaves it by no more than friction kept of the arm's bends before."""
+plane only, so the zero leaves it by no more than friction kept of the arm's bends before (an arm zeroed after
+it was bent and not let sag is outside this prior: relax it first)."""
 SAG_PLANE_MIN_DEG = 5.0
-"""Gravity closer than this to the base axis defines no sag plane (the zero's prior is then the same all round)."""
+"""Gravity closer than this to the base axis defines no sag plane: the slack arm is then straight but for what
+friction kept of its bends before, and the zero's prior is ``ZERO_ACROSS_RAD`` all round."""
 """Twist left after the fit beyond which the arm is taken to twist by itself (see :func:`fit`)."""
 ROUTING_GRID = np.linspace(0.0, 0.5, 11)
 """Proximal routing radii tried, as fractions of the tendon radius."""
@@ -138,7 +141,8 @@ def _geometry_with(geometry: ArmGeometry, r_p: float) -> ArmGeometry:
 def _sag_plane_axes(gravity_base: np.ndarray, n: int) -> np.ndarray:
     """(n, 2, 2): per segment, the unit curvature directions along and across the plane of the base axis and
     gravity, in which alone gravity bends a slack arm (identity rows when gravity is within
-    ``SAG_PLANE_MIN_DEG`` of the base axis: no such plane)."""
+    ``SAG_PLANE_MIN_DEG`` of the base axis: no such plane, and the zero's prior is ``ZERO_ACROSS_RAD`` both
+    ways)."""
     g = np.asarray(gravity_base, dtype=float)
     horizontal = math.hypot(g[0], g[1])
     if horizontal < math.sin(math.radians(SAG_PLANE_MIN_DEG)) * float(np.linalg.norm(g)):
@@ -155,7 +159,7 @@ def _statics_fit(geometry, estimator: Estimator, samples: list[Sample], model: A
     n = geometry.n_segments
     axes = _sag_plane_axes(np.array([0.0, 0.0, -1.0]) if gravity_at_zero is None else gravity_at_zero, n)
     planar = not np.allclose(axes, np.eye(2))
-    zero_scale = np.array([K_ZERO_PRIOR_RAD, ZERO_ACROSS_RAD if planar else K_ZERO_PRIOR_RAD])
+    zero_scale = np.array([K_ZERO_PRIOR_RAD if planar else ZERO_ACROSS_RAD, ZERO_ACROSS_RAD])
     k_nom = np.log(np.asarray(model.bending_stiffness_Nm_per_rad, dtype=float))
     w_nom = math.log(float(np.mean(model.wet_weight_N)))
     q_t = [tendon_forces(geometry, s.tensions_N).reshape(-1) for s in samples]

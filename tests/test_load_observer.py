@@ -23,11 +23,12 @@ class _Reporter:
         self.events.append((code, text))
 
 
-def _balanced_tensions(observer, config, q, mass_kg):
-    """Tensions that hold ``q`` under the nominal statics with ``mass_kg`` of steel at the tip, plus 5 N each."""
+def _balanced_tensions(observer, config, q, mass_kg, lever_geometry=None):
+    """Tensions that hold ``q`` under the nominal statics with ``mass_kg`` of steel at the tip, plus 5 N each
+    (the payload's lever on the arcs of ``lever_geometry``, default the configuration's)."""
     k = to_kappa(q)
     g = np.array([0.0, 0.0, -1.0])
-    _, jac = config.geometry.tip_position_and_jacobian_kappa(k)
+    _, jac = (lever_geometry or config.geometry).tip_position_and_jacobian_kappa(k)
     weight = mass_kg * G_M_S2 * (1.0 - 1000.0 / config.model.payload_density_kg_m3)
     q_ext = observer.weight_forces(k) + jac.T @ (weight * g)
     a = np.array(config.geometry.tendon_jacobian_kappa())
@@ -47,6 +48,25 @@ def test_a_known_payload_in_the_nominal_statics_is_estimated_exactly_with_its_di
         assert np.allclose(observer.estimate.disturbance_Nm, 0.0, atol=1e-6)
     assert np.allclose(observer.estimate.direction, [0.0, 0.0, -1.0], atol=1e-6)
     assert observer.state_fields()["payload_kg"] == observer.estimate.payload_kg
+
+
+def test_with_the_imus_short_of_the_segment_ends_the_payloads_lever_is_taken_on_their_arcs():
+    # The IMU curvature bends each segment between IMU stations (topside/shape.py): the lever of a tip payload on
+    # those coordinates is the stations' arcs', shorter for the first segment, longer for the last.
+    import dataclasses
+
+    config = TopsideConfig()
+    stations = np.array([0.0278, 0.0278, 0.0])
+    lengths = config.geometry.segment_lengths_m - stations + np.concatenate([[0.0], stations[:-1]])
+    arcs = dataclasses.replace(config.geometry, segment_lengths_m=lengths)
+    on_stations = LoadObserver(config.geometry, config.model, config.load, imu_from_end_m=stations)
+    at_the_ends = LoadObserver(config.geometry, config.model, config.load)
+    tensions = _balanced_tensions(on_stations, config, Q, 0.3, lever_geometry=arcs)
+    estimator = Estimator(config.geometry)
+    for observer in (on_stations, at_the_ends):
+        observer.update(0.0, Q, tensions, estimator, None, 0.02)
+    assert math.isclose(on_stations.estimate.payload_kg, 0.3, abs_tol=1e-6)
+    assert at_the_ends.estimate.payload_kg > 0.31  # the arcs' shorter lever read as more weight
 
 
 def test_a_payload_landing_and_leaving_are_events_after_the_confirmation_time():

@@ -420,7 +420,8 @@ class ArmModelTracker:
         node.commands.controller, node.commands.config = node.controller, config
         node.zeroing.config, node.zeroing.model = config, model
         if hasattr(node, "load"):
-            node.load = type(node.load)(config.geometry, config.model, config.load, node.reporter)
+            node.load = type(node.load)(config.geometry, config.model, config.load, node.reporter,
+                                        imu_from_end_m=config.shape.imu_from_end_m)
         node.commands.model._set(config, model)
 
     # -- task space ---------------------------------------------------------------------------------------

@@ -21,9 +21,12 @@ below half of it as long; both are Events.
 Assumptions, and where they fail: the arm is near static (inertia, drag and hinge damping are left out, so
 during a fast transient ``d`` lags the load by the arm's own motion); bead friction adds up to its band
 (0.03-0.5 N m on segment 1 of the twin) in any direction; a tendon's measured tension acts at the nominal
-radius; the payload hangs at the tip. The load cells measure the tension the servos' own motion makes at
-once, so a filter much faster than the arm's modes would feed the feed-forward's own pull back into it: the
-time constants are measured in docs/EXPERIMENTS.md.
+radius; the payload hangs at the tip, and its lever on the IMU curvature is taken on the arcs between the IMU
+stations (``shape.imu_from_end_m``, topside/shape.py), the last IMU's straight bead beyond them left out. The
+load cells measure the tension the servos' own motion makes at once, so a filter much faster than the arm's
+modes would feed the feed-forward's own pull back into it: the time constants are measured in
+docs/EXPERIMENTS.md. On the bead twin the static residual still over-reads a tip payload by a tenth or more
+(the chain's hinge nodes and tendon routing, docs/EXPERIMENTS.md).
 
 Example: a straight, weightless arm whose tendons all read 10 N has ``d = 0`` and no payload; tendon 0
 (sigma = 45 deg) reading 20 N more gives ``A^T tau`` on segment 1 of ``-0.025 * 20 * (cos 45, sin 45)``
@@ -32,6 +35,7 @@ Example: a straight, weightless arm whose tendons all read 10 N has ``d = 0`` an
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -64,11 +68,17 @@ class LoadObserver:
     """See the module docstring. ``update`` once per control cycle; ``feedforward_weight_N`` is the payload's
     weight in water the improved law's feed-forward holds (0 when the feed-forward is off)."""
 
-    def __init__(self, geometry: ArmGeometry, model: NominalModelConfig, load: LoadConfig, reporter=None) -> None:
+    def __init__(self, geometry: ArmGeometry, model: NominalModelConfig, load: LoadConfig, reporter=None, *,
+                 imu_from_end_m=0.0) -> None:
         self.geometry = geometry
         self.config = load
         self.reporter = reporter
         n = geometry.n_segments
+        # The curvature coordinates are the IMUs': segment i bends between IMU i-1 and IMU i (the IMU stations,
+        # topside/shape.py), so the payload's lever on them is measured on those arcs.
+        offsets = np.broadcast_to(np.asarray(imu_from_end_m, dtype=float), (n,))
+        arcs = geometry.segment_lengths_m - offsets + np.concatenate([[0.0], offsets[:-1]])
+        self._arcs = geometry if not np.any(offsets) else dataclasses.replace(geometry, segment_lengths_m=arcs)
         self._n = n
         self._a_t = np.array(geometry.tendon_jacobian_kappa()).T  # (2n, n n_t)
         self._stiffness = np.repeat(np.asarray(model.bending_stiffness_Nm_per_rad, dtype=float), 2)
@@ -106,7 +116,7 @@ class LoadObserver:
         raw = self.residual(k, tensions_N)
         self._fast = _lowpass(self._fast, raw, dt_s, self.config.filter_s)
         self._slow = _lowpass(self._slow, raw, dt_s, self.config.report_filter_s)
-        _, jac = self.geometry.tip_position_and_jacobian_kappa(k)
+        _, jac = self._arcs.tip_position_and_jacobian_kappa(k)
         s = jac.T @ self.gravity
         ss = max(float(s @ s), 1e-12)
         w_fast = float(s @ self._fast) / ss

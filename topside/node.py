@@ -59,7 +59,8 @@ class TopsideNode:
         self.controller = make_controller(config.control.controller, self.geometry, config.control, config.model,
                                           config.limits)
         self.supervisor = TensionSupervisor(config.limits, self.geometry.n_tendons, config.control.alpha_m_per_N)
-        self.load = LoadObserver(self.geometry, config.model, config.load, self.reporter)
+        self.load = LoadObserver(self.geometry, config.model, config.load, self.reporter,
+                                 imu_from_end_m=config.shape.imu_from_end_m)
         self.zeroing = ZeroProcedure(config, self.hardware, self.reporter)
         self.hardware.on_zero_shifted = lambda now_s: self.zeroing.save(now_s, self.estimator)
         self.guard = ReplayGuard(self.reporter)

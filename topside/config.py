@@ -157,8 +157,9 @@ class LoadConfig:
     """Time constant (s) of the low-pass on the statics residual that the feed-forward uses."""
     report_filter_s: float = 0.4
     """Time constant (s) of the payload estimate published and used for the payload events."""
-    detect_kg: float = 0.05
-    """A payload above this lands, below half of it leaves ..."""
+    detect_kg: float = 0.1
+    """A payload above this lands, below half of it leaves ... (twice what the nominal statics' error reads as
+    payload at a held bead-twin posture: at 0.05 kg, 0.05-0.07 kg "landed" at four of nine task targets)."""
     confirm_s: float = 0.5
     """... once the estimate has stayed past the level this long."""
 

@@ -69,6 +69,35 @@ def test_with_the_imus_short_of_the_segment_ends_the_payloads_lever_is_taken_on_
     assert at_the_ends.estimate.payload_kg > 0.31  # the arcs' shorter lever read as more weight
 
 
+def test_the_models_error_at_a_new_goal_is_tared_and_a_payload_is_carried_through_a_move():
+    # What the nominal statics read as payload at a held posture (here 0.15 kg, "model error") is taken out once
+    # the goal has been held load.tare_s; a payload that then lands is read alone, and one carried into a move
+    # stays what it was while the statics at the new posture are tared again.
+    config = TopsideConfig()
+    reporter = _Reporter()
+    observer = LoadObserver(config.geometry, config.model, config.load, reporter)
+    estimator = Estimator(config.geometry)
+    other = degrees_to_q([0, 0, 0], [20, 10, 5])
+    t = 0.0
+
+    def hold(q, mass_kg, seconds, goal=None):
+        nonlocal t
+        tensions = _balanced_tensions(observer, config, q, mass_kg)
+        for _ in range(int(round(seconds / 0.02))):
+            t += 0.02
+            observer.update(t, q, tensions, estimator, None, 0.02, goal_q=q if goal is None else goal)
+        return observer.estimate.payload_kg
+
+    assert hold(Q, 0.15, config.load.tare_s + 2.0) < 1e-6  # the model's error at Q, tared
+    assert math.isclose(hold(Q, 0.45, 3.0), 0.3, abs_tol=1e-3)  # 0.3 kg lands
+    assert observer.estimate.present
+    hold(Q, 0.45, 0.02, goal=other)  # the goal moves before the arm does
+    assert math.isclose(hold(other, 0.25, 3.0), 0.3, abs_tol=1e-3)  # carried into the move: what it was
+    assert math.isclose(hold(other, 0.25, config.load.tare_s), 0.3, abs_tol=1e-3)  # tared again around it
+    assert hold(other, -0.05, 3.0) < 1e-3  # it leaves
+    assert [c for c, _ in reporter.events] == ["payload_landed", "payload_left"]
+
+
 def test_a_payload_landing_and_leaving_are_events_after_the_confirmation_time():
     config = TopsideConfig()
     reporter = _Reporter()

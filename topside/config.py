@@ -162,6 +162,12 @@ class LoadConfig:
     payload at a held bead-twin posture: at 0.05 kg, 0.05-0.07 kg "landed" at four of nine task targets)."""
     confirm_s: float = 0.5
     """... once the estimate has stayed past the level this long."""
+    tare_s: float = 10.0
+    """For this long after the goal changes the published payload stays what was carried into the move, and
+    what the statics read beyond it becomes the tare (the nominal model's error at the new posture), taken out
+    afterwards; no payload lands or leaves meanwhile (0 = no tare). A payload that lands this soon after a new
+    goal is taken for model error. At 5 s the calibrated pitched bead arm, still settling, announced a 0.13 kg
+    payload that was not there (docs/EXPERIMENTS.md)."""
 
 
 @dataclass(frozen=True)
@@ -306,8 +312,8 @@ class TopsideConfig:
         _check(0 < self.control.rate_hz <= 1000, "control.rate_hz", "must be in (0, 1000]")
         _check(len(self.model.bending_stiffness_Nm_per_rad) == n, "model.bending_stiffness_Nm_per_rad",
                f"needs {n} values")
-        _check(self.load.filter_s >= 0 and self.load.report_filter_s >= 0 and self.load.confirm_s >= 0, "load",
-               "filter_s, report_filter_s and confirm_s must be >= 0")
+        _check(self.load.filter_s >= 0 and self.load.report_filter_s >= 0 and self.load.confirm_s >= 0
+               and self.load.tare_s >= 0, "load", "filter_s, report_filter_s, confirm_s and tare_s must be >= 0")
         _check(self.load.detect_kg > 0, "load.detect_kg", "must be > 0")
         _check(self.shape.model in SHAPE_MODELS, "shape.model", f"must be one of {', '.join(SHAPE_MODELS)}")
         _check(self.shape.heading_offset_max_deg >= 0 and self.shape.heading_spread_max_deg >= 0, "shape",

@@ -18,6 +18,12 @@ error. A payload "lands" when the published estimate stays above ``load.detect_k
 once it has also settled (moved by less than ``SETTLED_FRACTION`` over that time), and "leaves" when it stays
 below half of it as long; both are Events.
 
+Tare. The nominal statics are wrong by some weight at every posture of a real arm (0.05-0.07 kg at held
+postures of the bead twin, more on a calibrated, mis-modelled one), and that error changes with the posture.
+For ``load.tare_s`` after the goal changes, the published weight stays what was carried into the move (0 with
+no payload) and what ``w`` reads beyond it becomes the tare, taken out of ``w`` afterwards. So a payload is what
+changed at a held goal; one that lands within ``tare_s`` of a new goal is taken for model error.
+
 Assumptions, and where they fail: the arm is near static (inertia, drag and hinge damping are left out, so
 during a fast transient ``d`` lags the load by the arm's own motion); bead friction adds up to its band
 (0.03-0.5 N m on segment 1 of the twin) in any direction; a tendon's measured tension acts at the nominal
@@ -91,6 +97,10 @@ class LoadObserver:
         self._slow: np.ndarray | None = None
         self._since_s: float | None = None
         self._since_kg = 0.0
+        self._tare_N = 0.0
+        self._carried_N = 0.0
+        self._goal_q: np.ndarray | None = None
+        self._goal_s = -np.inf
 
     def reset(self) -> None:
         """Forget the filters (after a zero or a restart); the payload state is kept."""
@@ -105,10 +115,11 @@ class LoadObserver:
         return self._stiffness * k.reshape(-1) + self._a_t @ np.asarray(tensions_N, dtype=float) - self.weight_forces(k)
 
     def update(self, now_s: float, q: np.ndarray, tensions_N: np.ndarray, estimator, base_imu_wxyz,
-               dt_s: float) -> np.ndarray:
+               dt_s: float, goal_q: np.ndarray | None = None) -> np.ndarray:
         """One control cycle: filter the residual, split it, announce a payload landing or leaving. Gravity in
-        the base frame comes from ``estimator.gravity_in_base(base_imu_wxyz)``. Returns the tip force (base frame,
-        N) the feed-forward is to hold (zeros with ``load.estimate`` or ``load.feedforward`` off)."""
+        the base frame comes from ``estimator.gravity_in_base(base_imu_wxyz)``. ``goal_q`` (the goal in force)
+        starts the tare window when it changes (see the module docstring; None: no tare). Returns the tip force
+        (base frame, N) the feed-forward is to hold (zeros with ``load.estimate`` or ``load.feedforward`` off)."""
         if not self.config.estimate:
             return np.zeros(3)
         self.gravity = estimator.gravity_in_base(base_imu_wxyz)
@@ -122,6 +133,9 @@ class LoadObserver:
         w_fast = float(s @ self._fast) / ss
         w_slow = float(s @ self._slow) / ss
         e = self.estimate
+        settling = self._tare(now_s, w_slow, goal_q)
+        w_slow -= self._tare_N
+        w_fast -= self._tare_N
         held = self.config.feedforward and e.present
         self.feedforward_weight_N = max(w_fast, 0.0) * self.config.feedforward_gain if held else 0.0
         e.payload_kg = max(w_slow, 0.0) / (G_M_S2 * self._buoyancy)
@@ -133,8 +147,23 @@ class LoadObserver:
         force = w_slow * self.gravity + np.linalg.solve(normal + ridge * np.eye(3), jac @ e.disturbance_Nm)
         norm = float(np.linalg.norm(force))
         e.direction = force / norm if norm > 1e-9 else np.zeros(3)
-        self._events(now_s)
+        if not settling:
+            self._events(now_s)
         return self.feedforward_weight_N * self.gravity
+
+    def _tare(self, now_s: float, w_N: float, goal_q: np.ndarray | None) -> bool:
+        """Follow the tare through ``load.tare_s`` after the goal changes (True while it does): what the statics
+        read there beyond the payload carried into the move is the nominal model's error at that posture."""
+        if goal_q is None or self.config.tare_s <= 0.0:
+            return False
+        if self._goal_q is None or self._goal_q.shape != goal_q.shape or not np.array_equal(self._goal_q, goal_q):
+            self._goal_q, self._goal_s = np.array(goal_q, dtype=float), now_s
+            self._carried_N = max(w_N - self._tare_N, 0.0) if self.estimate.present else 0.0
+        if now_s - self._goal_s >= self.config.tare_s:
+            return False
+        self._tare_N = w_N - self._carried_N
+        self._since_s = None
+        return True
 
     def _events(self, now_s: float) -> None:
         e, c = self.estimate, self.config

@@ -278,7 +278,8 @@ class TopsideNode:
             self._observe_load(now_s, dt)
 
     def _observe_load(self, now_s: float, dt: float) -> np.ndarray:
-        return self.load.update(now_s, self.q, self.hardware.tensions, self.estimator, self._base_quat, dt)
+        return self.load.update(now_s, self.q, self.hardware.tensions, self.estimator, self._base_quat, dt,
+                                goal_q=self.commands.goal.q)
 
     def _command(self, now_s: float, dt: float) -> None:
         """The law's command, through the tension supervision, to the servos (unless a limit holds the arm)."""

@@ -28,7 +28,7 @@ def test_a_300_g_payload_is_estimated_within_15_percent_and_its_landing_and_leav
     with system:
         system.run_for(3.0)
         system.goto_config(disturbance_q())
-        system.run_for(8.0)
+        system.run_for(system.config.load.tare_s + 2.0)  # a payload within tare_s of a new goal is tared away
         assert system.topside.load.estimate.payload_kg < 0.05
         system.sim_command("payload", mass_kg=0.3)
         system.run_for(6.0)

@@ -106,8 +106,13 @@ class Console:
         return self
 
     def wait(self, timeout_s: float | None = None) -> bool:
-        """Block until :meth:`close` (True) or ``timeout_s`` (False)."""
-        return self._stop.wait(timeout_s)
+        """Block until :meth:`close` (True) or ``timeout_s`` (False). Without a timeout it wakes every 0.2 s, so
+        that a signal handler on the main thread runs (``protocol.runtime.wait_until_stopped``)."""
+        if timeout_s is not None:
+            return self._stop.wait(timeout_s)
+        while not self._stop.wait(0.2):
+            pass
+        return True
 
     def close(self) -> None:
         with self._lock:

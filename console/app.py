@@ -23,6 +23,7 @@ from console.panel import ClientPanel
 from console.status import StatusBoard
 from console.view import SceneView
 from pcc import ArmGeometry
+from protocol.runtime import wait_until_stopped
 from protocol.transport import Transport
 
 log = logging.getLogger(__name__)
@@ -110,8 +111,7 @@ class Console:
         that a signal handler on the main thread runs (``protocol.runtime.wait_until_stopped``)."""
         if timeout_s is not None:
             return self._stop.wait(timeout_s)
-        while not self._stop.wait(0.2):
-            pass
+        wait_until_stopped(self._stop)
         return True
 
     def close(self) -> None:

@@ -12,13 +12,15 @@ valid 6-segment arm.
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-__all__ = ["Beads", "Geometry", "Imu", "LoadCell", "Mechanics", "Plant", "PlantError", "Servo", "dump_default_toml"]
+__all__ = ["Beads", "Geometry", "Imu", "LoadCell", "Mechanics", "Plant", "PlantError", "Servo", "dump_default_toml",
+           "toml_value"]
 
 
 class PlantError(ValueError):
@@ -423,9 +425,11 @@ def _check(section: str, key: str, value: Any, n_segments: int = 0) -> Any:
     raise AssertionError(kind)
 
 
-def _toml_value(value: Any) -> str:
+def toml_value(value: Any) -> str:
+    """A TOML value of a string, boolean, number or (nested) list of them. Example: ``toml_value([1, 2.5])`` ->
+    ``'[1, 2.5]'``."""
     if isinstance(value, str):
-        return '"' + value + '"'
+        return json.dumps(value)  # a JSON string is a TOML basic string
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, int):
@@ -433,8 +437,8 @@ def _toml_value(value: Any) -> str:
     if isinstance(value, float):
         return repr(value)
     if isinstance(value, tuple | list):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    raise TypeError(value)
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {value!r} as TOML")
 
 
 def dump_default_toml(plant: Plant | None = None) -> str:
@@ -457,7 +461,7 @@ def dump_default_toml(plant: Plant | None = None) -> str:
             current = section
         value = getattr(plant, key) if section == "" else getattr(getattr(plant, section), key)
         lines.append(f"# [{unit}] {why}")
-        lines.append(f"{key} = {_toml_value(value)}")
+        lines.append(f"{key} = {toml_value(value)}")
     return "\n".join(lines) + "\n"
 
 

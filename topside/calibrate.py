@@ -60,6 +60,7 @@ TWIST_SCALE_RAD = math.radians(0.1)
 HEADING_PRIOR_RAD = math.radians(3.0)
 """Prior scale of each IMU's heading-error amplitudes."""
 TWIST_LIMIT_DEG = 0.3
+"""Twist left after the fit beyond which the arm is taken to twist by itself (see :func:`fit`)."""
 ARM_TWIST_SCALE = 3.0
 """On an arm that twists by itself, the twist is weighted at this many times the RMS the first fit leaves of
 it: most of what is left is the arm's own twist, not a zero error, and at its own RMS it pulled the zero off
@@ -73,7 +74,6 @@ it was bent and not let sag is outside this prior: relax it first)."""
 SAG_PLANE_MIN_DEG = 5.0
 """Gravity closer than this to the base axis defines no sag plane: the slack arm is then straight but for what
 friction kept of its bends before, and the zero's prior is ``ZERO_ACROSS_RAD`` all round."""
-"""Twist left after the fit beyond which the arm is taken to twist by itself (see :func:`fit`)."""
 ROUTING_GRID = np.linspace(0.0, 0.5, 11)
 """Proximal routing radii tried, as fractions of the tendon radius."""
 STEADY_DEG = 1.0
@@ -138,17 +138,17 @@ def _geometry_with(geometry: ArmGeometry, r_p: float) -> ArmGeometry:
                        g.tendon_radius_m, r_p)
 
 
-def _sag_plane_axes(gravity_base: np.ndarray, n: int) -> np.ndarray:
-    """(n, 2, 2): per segment, the unit curvature directions along and across the plane of the base axis and
-    gravity, in which alone gravity bends a slack arm (identity rows when gravity is within
-    ``SAG_PLANE_MIN_DEG`` of the base axis: no such plane, and the zero's prior is ``ZERO_ACROSS_RAD`` both
-    ways)."""
-    g = np.asarray(gravity_base, dtype=float)
+def _zero_prior(gravity_base: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """The zero's prior axes and widths: rows of the unit curvature directions along and across the plane of
+    the base axis and gravity, in which alone gravity bends a slack arm (every segment's in its own frame, the
+    same for all), with ``K_ZERO_PRIOR_RAD`` along and ``ZERO_ACROSS_RAD`` across. With gravity within
+    ``SAG_PLANE_MIN_DEG`` of the base axis there is no such plane: ``ZERO_ACROSS_RAD`` both ways."""
+    g = np.array([0.0, 0.0, -1.0]) if gravity_base is None else np.asarray(gravity_base, dtype=float)
     horizontal = math.hypot(g[0], g[1])
     if horizontal < math.sin(math.radians(SAG_PLANE_MIN_DEG)) * float(np.linalg.norm(g)):
-        return np.tile(np.eye(2), (n, 1, 1))
+        return np.eye(2), np.array([ZERO_ACROSS_RAD, ZERO_ACROSS_RAD])
     u = g[:2] / horizontal
-    return np.tile(np.array([u, [-u[1], u[0]]]), (n, 1, 1))
+    return np.array([u, [-u[1], u[0]]]), np.array([K_ZERO_PRIOR_RAD, ZERO_ACROSS_RAD])
 
 
 def _statics_fit(geometry, estimator: Estimator, samples: list[Sample], model: ArmModel, k_prior: np.ndarray,
@@ -157,9 +157,7 @@ def _statics_fit(geometry, estimator: Estimator, samples: list[Sample], model: A
                  ) -> tuple[np.ndarray, dict]:
     """Step 1 of the module docstring; returns the parameter vector and the residual RMS before / after."""
     n = geometry.n_segments
-    axes = _sag_plane_axes(np.array([0.0, 0.0, -1.0]) if gravity_at_zero is None else gravity_at_zero, n)
-    planar = not np.allclose(axes, np.eye(2))
-    zero_scale = np.array([K_ZERO_PRIOR_RAD if planar else ZERO_ACROSS_RAD, ZERO_ACROSS_RAD])
+    axes, zero_scale = _zero_prior(gravity_at_zero)
     k_nom = np.log(np.asarray(model.bending_stiffness_Nm_per_rad, dtype=float))
     w_nom = math.log(float(np.mean(model.wet_weight_N)))
     q_t = [tendon_forces(geometry, s.tensions_N).reshape(-1) for s in samples]
@@ -179,7 +177,7 @@ def _statics_fit(geometry, estimator: Estimator, samples: list[Sample], model: A
                 out.append(estimator.twist_rad(s.tips, base_imu_wxyz=s.base) / twist_scale_rad)
         if not statics_only:
             off = (x[:2 * n] - k_prior.reshape(-1)).reshape(n, 2)
-            out.append((np.einsum("iab,ib->ia", axes, off) / zero_scale).reshape(-1))
+            out.append((off @ axes.T / zero_scale).reshape(-1))
             out.append((x[2 * n:3 * n] - k_nom) / 0.7)
             out.append(np.array([(x[3 * n] - w_nom) / 0.7]))
             out.append(x[3 * n + 1:] / heading_prior_rad)

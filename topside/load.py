@@ -41,14 +41,13 @@ Example: a straight, weightless arm whose tendons all read 10 N has ``d = 0`` an
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from pcc.geometry import ArmGeometry, to_kappa
 from topside.config import LoadConfig, NominalModelConfig
-from topside.shape import MASS_POINTS
+from topside.shape import MASS_POINTS, station_arcs
 
 G_M_S2 = 9.80665
 WATER_DENSITY_KG_M3 = 1000.0
@@ -80,11 +79,8 @@ class LoadObserver:
         self.config = load
         self.reporter = reporter
         n = geometry.n_segments
-        # The curvature coordinates are the IMUs': segment i bends between IMU i-1 and IMU i (the IMU stations,
-        # topside/shape.py), so the payload's lever on them is measured on those arcs.
-        offsets = np.broadcast_to(np.asarray(imu_from_end_m, dtype=float), (n,))
-        arcs = geometry.segment_lengths_m - offsets + np.concatenate([[0.0], offsets[:-1]])
-        self._arcs = geometry if not np.any(offsets) else dataclasses.replace(geometry, segment_lengths_m=arcs)
+        # The curvature coordinates are the IMUs': the payload's lever on them is measured on their arcs.
+        self._arcs, _ = station_arcs(geometry, imu_from_end_m)
         self._n = n
         self._a_t = np.array(geometry.tendon_jacobian_kappa()).T  # (2n, n n_t)
         self._stiffness = np.repeat(np.asarray(model.bending_stiffness_Nm_per_rad, dtype=float), 2)

@@ -61,6 +61,19 @@ class ArmModel:
                    config.geometry.proximal_routing_radius_m, tuple(s.zero_friction_Nm))
 
 
+def station_arcs(geometry: ArmGeometry, imu_from_end_m) -> tuple[ArmGeometry, np.ndarray]:
+    """The arcs between the IMU stations (see the module docstring: segment i bends between IMU i-1 and IMU i,
+    ``L_i - delta_i + delta_{i-1}`` long) as a geometry (``geometry`` itself when every offset is 0), and the
+    offsets ``delta`` (n,). Raises ``ValueError`` for an offset outside [0, half its segment)."""
+    offsets = np.broadcast_to(np.asarray(imu_from_end_m, dtype=float), (geometry.n_segments,))
+    if np.any(offsets < 0.0) or np.any(offsets >= 0.5 * geometry.segment_lengths_m):
+        raise ValueError(f"imu_from_end_m must lie in [0, half a segment), got {offsets.tolist()}")
+    if not np.any(offsets):
+        return geometry, offsets
+    arcs = geometry.segment_lengths_m - offsets + np.concatenate([[0.0], offsets[:-1]])
+    return dataclasses.replace(geometry, segment_lengths_m=arcs), offsets
+
+
 def gravity_forces(geometry: ArmGeometry, k: np.ndarray, gravity_base: np.ndarray,
                    weights_N: np.ndarray, payload_N: float = 0.0) -> np.ndarray:
     """Generalised force (n, 2) of the weights (``weights_N`` per segment on ``MASS_POINTS`` points,
@@ -156,17 +169,11 @@ class ShapeEstimator:
         self.payload_N = 0.0
         """Wet weight at the tip (N), from a load observer if one is fitted; 0 otherwise."""
         n = geometry.n_segments
-        offsets = np.broadcast_to(np.asarray(imu_from_end_m, dtype=float), (n,))
-        if np.any(offsets < 0.0) or np.any(offsets >= 0.5 * geometry.segment_lengths_m):
-            raise ValueError(f"imu_from_end_m must lie in [0, half a segment), got {offsets.tolist()}")
+        self._arcs, offsets = station_arcs(geometry, imu_from_end_m)
         self.shaped = rod or bool(np.any(offsets > 0.0))
         """Whether this estimate differs from the PCC arcs through the IMU configuration (rod prior or IMUs
         short of the segment ends): what task-space IK corrects for."""
-        # Segment i bends between IMU i-1 and IMU i: its arc is shifted back by the IMUs' offsets, and the
-        # last IMU's bead runs straight to the tip.
-        arcs = geometry.segment_lengths_m - offsets + np.concatenate([[0.0], offsets[:-1]])
-        self._tip_bead_m = float(offsets[-1])
-        self._arcs = geometry if not np.any(offsets) else dataclasses.replace(geometry, segment_lengths_m=arcs)
+        self._tip_bead_m = float(offsets[-1])  # the last IMU's bead, straight to the tip
         self._lengths = self._arcs.segment_lengths_m.tolist()
         self._k_seg = np.asarray(model.bending_stiffness_Nm_per_rad, dtype=float).tolist()
         self._w = list(model.wet_weight_N)
@@ -261,4 +268,4 @@ class ShapeEstimator:
 
 
 __all__ = ["BACKBONE_POINTS", "MASS_POINTS", "ArmModel", "Sag", "ShapeEstimator", "gravity_forces",
-           "sag", "tendon_forces"]
+           "sag", "station_arcs", "tendon_forces"]

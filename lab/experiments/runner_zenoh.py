@@ -32,7 +32,7 @@ from lab.experiments.schedule import ExperimentError, Recording
 from lab.launch import Managed, free_port
 from protocol import ArmState, ProtocolError, Setpoint, SimCommand, SimTruth, decode, keys, open_transport
 from protocol.transport import Publisher
-from sim.plant import Plant, dump_default_toml
+from sim.plant import Plant, dump_default_toml, toml_value
 
 log = logging.getLogger(__name__)
 
@@ -60,19 +60,8 @@ def operator_config_file(config_file: str | Path | None, plant: Plant, folder: P
 
 
 def _toml(data: dict[str, Any], prefix: str = "") -> str:
-    """A TOML document of nested tables of strings, booleans, numbers and lists of them."""
-    def value(v: Any) -> str:
-        if isinstance(v, str):
-            return json.dumps(v)  # a JSON string is a TOML basic string
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, int | float):
-            return repr(v)
-        if isinstance(v, list | tuple):
-            return "[" + ", ".join(value(x) for x in v) + "]"
-        raise TypeError(f"{prefix or 'top level'}: cannot write {v!r} as TOML")
-
-    lines = [f"{json.dumps(k)} = {value(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    """A TOML document of nested tables of what ``sim.plant.toml_value`` writes."""
+    lines = [f"{json.dumps(k)} = {toml_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
     for k, v in data.items():
         if isinstance(v, dict):
             name = f"{prefix}.{json.dumps(k)}" if prefix else json.dumps(k)

@@ -138,9 +138,11 @@ def test_only_the_operator_identity_gets_a_setpoint_to_the_topside(certs, router
     subsea = tls_client(certs, router, "subsea-client-tls.json5", "subsea", "client")
     with topside, operator, subsea:
         setpoints, imu = [], []
-        topside.subscribe(keys.cmd_setpoint(ARM), lambda r: setpoints.append(decode(r.payload).src))
+        topside.subscribe(keys.cmd_setpoint(ARM),
+                          lambda r: setpoints.append((decode(r.payload).src, decode(r.payload).id)))
         topside.subscribe(keys.imu(ARM), lambda r: imu.append(decode(r.payload).src))
-        # The operator's set-point gets through (retry until the subscription has propagated).
+        # The operator's set-point gets through (retry until the subscription has propagated; retries still in
+        # flight may arrive more than once, so later checks look for a set-point by id, never count them).
         wait_for(lambda: operator.publish(keys.cmd_setpoint(ARM), setpoint("operator", 1)) or setpoints,
                  timeout_s=10, what="operator set-point", poll_s=0.05)
         # A properly certified node without the operator identity: its set-points are dropped by the router.
@@ -153,8 +155,8 @@ def test_only_the_operator_identity_gets_a_setpoint_to_the_topside(certs, router
         # And the operator may not publish IMU data.
         operator.publish(keys.imu(ARM), ImuBatch(seq=2, src="operator", sensors=[]), reliable=True)
         operator.publish(keys.cmd_setpoint(ARM), setpoint("operator", 2))
-        wait_for(lambda: setpoints.count("operator") == 2, timeout_s=10, what="second operator set-point")
-    assert "subsea" not in setpoints and imu == ["subsea"]
+        wait_for(lambda: ("operator", 2) in setpoints, timeout_s=10, what="second operator set-point")
+    assert {src for src, _ in setpoints} == {"operator"} and imu == ["subsea"]
     log = router.log()
     # The router's ACL trace names the identity and what it was refused (zenoh logs it at TRACE level).
     def logged(identity: str, verdict: str, key: str) -> bool:

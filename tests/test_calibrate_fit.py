@@ -8,7 +8,7 @@ import numpy as np
 
 from pcc.geometry import ArmGeometry, to_kappa
 from pcc.rotations import rotation_from_rpy_deg, rotation_to_quaternion
-from topside.calibrate import POSTURES, Sample, _geometry_with, fit
+from topside.calibrate import POSTURES, Sample, _geometry_with, cocontraction_stiffness, fit
 from topside.config import TopsideConfig
 from topside.estimation import Estimator
 from topside.shape import ArmModel, gravity_forces, sag
@@ -128,3 +128,41 @@ def test_on_an_arm_that_twists_by_itself_the_zero_stays_in_the_plane_gravity_sag
     monkeypatch.setattr(calibrate, "ARM_TWIST_SCALE", 1.0)
     before = fitted_zero()  # what the fit did before
     assert np.degrees(np.abs(before @ across)).max() > 2.0
+
+
+def test_the_cocontraction_step_measures_the_tendon_stiffness_with_the_bend_that_moved_taken_out():
+    geometry = TopsideConfig().geometry
+    a = geometry.tendon_jacobian_kappa()
+    k_t = 4200.0
+    before = Sample(np.zeros((3, 4)), None, np.full(12, 1.5), np.zeros(12))
+    # The drives reel in 1.2 mm, and segment 2 bends by 0.05 deg on the way (the step was not quite symmetric).
+    k_after = np.zeros((3, 2))
+    k_after[1, 0] = math.radians(0.05)
+    d_l = np.full(12, -1.2e-3)
+    after = Sample(np.zeros((3, 4)), None, 1.5 + k_t * (a @ k_after.reshape(-1) - d_l), d_l)
+    assert math.isclose(cocontraction_stiffness(geometry, np.zeros((3, 2)), k_after, before, after), k_t,
+                        rel_tol=1e-9)
+    # No step to speak of (the drives barely moved) and slack tendons measure nothing.
+    still = Sample(np.zeros((3, 4)), None, np.full(12, 1.6), np.full(12, -1e-5))
+    assert cocontraction_stiffness(geometry, np.zeros((3, 2)), np.zeros((3, 2)), before, still) is None
+    slack = Sample(np.zeros((3, 4)), None, np.full(12, 0.2), np.zeros(12))
+    assert cocontraction_stiffness(geometry, np.zeros((3, 2)), np.zeros((3, 2)), slack, after) is None
+
+
+def test_topside_calibrate_on_the_bead_twin_finds_its_tendon_stiffness():
+    """The whole routine, lockstep, on a bead twin whose tendon paths are 2400 N/m (the topside's nominal model
+    says 3000; the default plant's are 6000)."""
+    from lab.experiments.runner_lockstep import LockstepDriver
+    from sim.plant import Plant
+
+    plant = Plant.from_dict({"mechanics": {"tendon_stiffness_N_per_m": 2400.0}})
+    with LockstepDriver("improved", plant, calibrate=True) as driver:
+        report = driver.calibration
+        node = driver.system.topside
+        assert "failed" not in report, report
+        assert report["tendon_stiffness_from"] == "co-contraction step"
+        k_t = report["after"]["tendon_stiffness_N_per_m"]
+        assert abs(k_t - 2400.0) < 0.05 * 2400.0, k_t
+        # In force at once, and the arm's pretension is back where the operator had it.
+        assert node.config.model.tendon_stiffness_N_per_m == k_t
+        np.testing.assert_array_equal(node.controller.extra_pretension_N, np.zeros(3))

@@ -2,7 +2,8 @@
 
 :class:`ArmModelTracker` holds the :class:`topside.shape.ArmModel` the topside uses, updates the
 :class:`topside.shape.ShapeEstimator` every cycle and, on ``topside calibrate`` (a ``calibrate`` mode
-request while ACTIVE), drives :data:`POSTURES` under control, ``HOLD_S`` each (up to ``HOLD_MAX_S`` until it
+request while ACTIVE), drives :data:`STEPS` under control (the :data:`POSTURES`, then the last of them, straight,
+again with every segment's pretension ``COCONTRACTION_N`` higher), ``HOLD_S`` each (up to ``HOLD_MAX_S`` until it
 settles), averaging the last ``AVERAGE_S`` of each: tip and base quaternions, tensions, tendon commands. Then it fits:
 
 1. statics and zero: the zero's configuration ``k_zero`` (2n, it fixes the IMU mountings), the bending
@@ -22,9 +23,15 @@ settles), averaging the last ``AVERAGE_S`` of each: tip and base quaternions, te
    fitted with them: it too shows as twist and curvature that the bends do not explain. The tip IMUs' common
    heading offset (``Estimator.heading_offset_rad``) is the zero's, taken again at each fitted ``k_zero``:
    fitted as well, it traded with the heading errors and the friction (8-10 deg off on the hard plant).
-2. tendons: the tendon stiffness ``k_t`` and the proximal routing radius ``r_p``, from the taut tendons,
-   ``tau = k_t (A_j(r_p) (k_p - k_zero) - l_cmd_j) + c_j`` (linear least squares in ``k_t, c_j`` for each
-   ``r_p`` of a grid, the best kept); then step 1 again with that routing.
+2. tendons: the tendon stiffness ``k_t`` from a co-contraction step at the last, straight posture: every segment's
+   pretension raised by ``COCONTRACTION_N`` (the improved law's stiffness request), the tendons shorten
+   together and the arm does not bend, so ``k_t`` is the tension change over the stretch change, least squares
+   over the taut tendons (the line slides straight through the eyelets there: no bend, little capstan
+   friction). Then the proximal routing radius ``r_p`` from the taut tendons of every posture,
+   ``tau = k_t (A_j(r_p) (k_p - k_zero) - l_cmd_j) + c_j`` (linear least squares in ``c_j``, and in ``k_t`` too
+   if the step gave none, for each ``r_p`` of a grid, the best kept); then step 1 again with that routing.
+   Fitted from the bent postures alone, ``k_t`` took the bead chain's friction and its own tendon paths for
+   compliance: 1034 N/m on a twin whose drive trains are 6000 N/m (docs/EXPERIMENTS.md).
 
 Friction is the fit's noise: a bead that sticks holds up to its band either way, so the residual left is
 of that size. The fit (parameters before and after, residual RMS before and after) is an event and
@@ -91,6 +98,15 @@ POSTURES = (
     ((0, 0), (0, 0), (0, 0)),
 )
 """(phi, theta) in degrees per segment: bends every way, with the distal weight on either side."""
+COCONTRACTION_N = 5.0
+"""The pretension step (N, every segment) after the last (straight) posture that measures the tendon stiffness."""
+COCONTRACTION_MIN_M = 2e-4
+"""A step whose tendons' stretch changed by less than this (RMS, m) measures no stiffness (the fit's is kept)."""
+STEPS = (*((p, 0.0) for p in POSTURES), (POSTURES[-1], COCONTRACTION_N))
+"""What ``topside calibrate`` drives: (posture, pretension added to every segment, N); the last two steps are the
+co-contraction pair, at the end so that the postures are not taken after a pretension cycle (the tendons' friction
+remembers it: first, the fitted zero of segment 3 moved 0.1-0.2 deg across the sag's plane)."""
+COCONTRACTION_PAIR = (len(STEPS) - 2, len(STEPS) - 1)
 
 
 def model_path(config: TopsideConfig) -> Path | None:
@@ -207,33 +223,60 @@ def _statics_fit(geometry, estimator: Estimator, samples: list[Sample], model: A
 
 
 def _tendon_fit(geometry: ArmGeometry, ks: list[np.ndarray], k_zero: np.ndarray, samples: list[Sample],
-                taut_N: float = 3.0) -> tuple[float, float, float]:
-    """Step 2: ``(r_p, k_t, residual RMS in N)``, the routing of the grid that fits the tensions best."""
+                taut_N: float = 3.0, k_t: float | None = None) -> tuple[float, float, float]:
+    """Step 2: ``(r_p, k_t, residual RMS in N)``, the routing of the grid that fits the tensions best; ``k_t``
+    is fitted with it unless given (the co-contraction step's)."""
     best = (0.0, math.nan, math.inf)
     n_t = geometry.n_tendons
+    free = 0 if k_t is not None else 1  # columns: [k_t,] c_0 .. c_{n_t - 1}
     for frac in ROUTING_GRID:
         a = _geometry_with(geometry, frac * geometry.tendon_radius_m).tendon_jacobian_kappa()
         rows, rhs = [], []
         for k, s in zip(ks, samples, strict=True):
             stretch = a @ (k - k_zero).reshape(-1) - s.l_cmd_m
             for j in np.flatnonzero(s.tensions_N > taut_N):
-                row = np.zeros(1 + n_t)
-                row[0], row[1 + j] = stretch[j], 1.0
+                row = np.zeros(free + n_t)
+                row[free + j] = 1.0
+                if free:
+                    row[0] = stretch[j]
                 rows.append(row)
-                rhs.append(s.tensions_N[j])
-        if len(rows) < 2 * (1 + n_t):
+                rhs.append(s.tensions_N[j] - (0.0 if free else k_t * stretch[j]))
+        if len(rows) < 2 * (free + n_t):
             continue
         sol, *_ = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)
         rms = float(np.sqrt(np.mean((np.array(rows) @ sol - np.array(rhs)) ** 2)))
-        if rms < best[2] and sol[0] > 0.0:
-            best = (frac * geometry.tendon_radius_m, float(sol[0]), rms)
+        stiffness = float(sol[0]) if free else float(k_t)
+        if rms < best[2] and stiffness > 0.0:
+            best = (frac * geometry.tendon_radius_m, stiffness, rms)
     return best
 
 
+def cocontraction_stiffness(geometry: ArmGeometry, k_before: np.ndarray, k_after: np.ndarray, before: Sample,
+                            after: Sample, taut_N: float = 1.0) -> float | None:
+    """The tendon stiffness (N/m) from two samples at one posture, the pretension raised between them:
+    ``d tau_j = k_t d s_j`` with the stretch change ``d s_j = A_j (k_after - k_before) - d l_cmd_j`` (the bend
+    that moved with the step taken out), least squares over the tendons taut in both (above ``taut_N``: the
+    straight arm's tendons carry only the pretension, 1.5 N by default). None when the stretch
+    barely changed (below ``COCONTRACTION_MIN_M`` RMS) or the fit is not positive.
+
+    Example: every tendon 3 N -> 8 N as the drives reel in 1 mm, the arm still: 5000 N/m."""
+    a = geometry.tendon_jacobian_kappa()
+    d_stretch = a @ (np.asarray(k_after) - np.asarray(k_before)).reshape(-1) - (after.l_cmd_m - before.l_cmd_m)
+    d_tau = after.tensions_N - before.tensions_N
+    taut = (before.tensions_N > taut_N) & (after.tensions_N > taut_N)
+    if not np.any(taut) or float(np.sqrt(np.mean(d_stretch[taut] ** 2))) < COCONTRACTION_MIN_M:
+        return None
+    k_t = float(d_tau[taut] @ d_stretch[taut] / (d_stretch[taut] @ d_stretch[taut]))
+    return k_t if k_t > 0.0 else None
+
+
 def fit(geometry: ArmGeometry, estimator: Estimator, samples: list[Sample], model: ArmModel,
-        gravity_at_zero: np.ndarray, tensions_at_zero: np.ndarray) -> tuple[ArmModel, Estimator, dict]:
+        gravity_at_zero: np.ndarray, tensions_at_zero: np.ndarray,
+        cocontraction: tuple[Sample, Sample] | None = None) -> tuple[ArmModel, Estimator, dict]:
     """Fit the model to the postures' ``samples`` (see the module docstring). ``estimator`` (zeroed, with its
-    readings kept) is copied; returns the fitted model, the re-zeroed estimator and the report."""
+    readings kept) is copied; ``cocontraction`` is the straight posture before and after the pretension step
+    (None: ``k_t`` is fitted from the postures). Returns the fitted model, the re-zeroed estimator and the
+    report."""
     est = Estimator(geometry)
     est.restore(estimator.calibration())
     n = geometry.n_segments
@@ -252,7 +295,11 @@ def fit(geometry: ArmGeometry, estimator: Estimator, samples: list[Sample], mode
                                  prior, **scales)
     k_zero = x[:2 * n].reshape(n, 2)
     ks = [est.estimate_kappa(s.tips, base_imu_wxyz=s.base) for s in samples]
-    r_p, k_t, tendon_rms = _tendon_fit(geometry, ks, k_zero, samples)
+    k_t_step = None
+    if cocontraction is not None:
+        k_before, k_after = (est.estimate_kappa(s.tips, base_imu_wxyz=s.base) for s in cocontraction)
+        k_t_step = cocontraction_stiffness(geometry, k_before, k_after, *cocontraction)
+    r_p, k_t, tendon_rms = _tendon_fit(geometry, ks, k_zero, samples, k_t=k_t_step)
     if math.isfinite(k_t):
         routed = _geometry_with(geometry, r_p)
         x, report = _statics_fit(routed, est, samples, model, k_zero, **scales)
@@ -262,6 +309,7 @@ def fit(geometry: ArmGeometry, estimator: Estimator, samples: list[Sample], mode
     fitted = ArmModel(tuple(np.exp(x[2 * n:3 * n]).round(4).tolist()), (round(math.exp(x[3 * n]), 4),) * n,
                       round(k_t, 1), round(r_p, 5), model.friction_moment_Nm)
     report.update({"postures": len(samples), "tendon_rms_N": tendon_rms, "arm_twists": "twist_scale_rad" in scales,
+                   "tendon_stiffness_from": "co-contraction step" if k_t_step is not None else "postures",
                    "before": _model_dict(model), "after": _model_dict(fitted),
                    "k_zero_deg": np.degrees(k_zero).round(3).tolist(),
                    "k_zero_change_deg": np.degrees(k_zero - estimator.k_zero).round(3).tolist(),
@@ -285,8 +333,9 @@ class ArmModelTracker:
         """The last calibration's report."""
         self.running = False
         self._set(config, ArmModel.from_config(config))
-        self._samples: list[Sample] = []
+        self._samples: dict[int, Sample] = {}
         self._window: list[tuple] = []
+        self._stiffness_before: np.ndarray | None = None
         self._index = 0
         self._t0 = 0.0
         self._goal_before = None
@@ -308,9 +357,10 @@ class ArmModelTracker:
             self.result = {"failed": why}
             self.reporter.event("warning", "calibrate_refused", why, now_s=now_s)
             return
-        self.running, self._samples, self._window, self._index, self._t0 = True, [], [], 0, now_s
+        self.running, self._samples, self._window, self._index, self._t0 = True, {}, [], 0, now_s
         self.result = None
         self._goal_before = None
+        self._stiffness_before = None
 
     # -- every cycle --------------------------------------------------------------------------------------
     def tick(self, now_s: float, node) -> None:
@@ -333,11 +383,14 @@ class ArmModelTracker:
         goal = node.commands.goal
         if not self.reporter.safety.active:
             self.running = False
+            self._restore_stiffness(node)
             self.reporter.event("warning", "calibrate_aborted", "calibration aborted: the arm left ACTIVE", now_s=now_s)
             return
         if self._goal_before is None:
             self._goal_before = (goal.q.copy(), goal.tip)
-        rows = POSTURES[self._index]  # a longer arm repeats the three segments' pattern
+            self._stiffness_before = node.controller.extra_pretension_N.copy()
+        rows, extra_N = STEPS[self._index]  # a longer arm repeats the three segments' pattern
+        node.controller.set_stiffness(self._stiffness_before + extra_N)
         q_d = canonical(np.radians(np.asarray([rows[i % len(rows)] for i in range(len(goal.q))], dtype=float)))
         goal.q, goal.tip = q_d, None
         elapsed = now_s - self._t0
@@ -353,21 +406,27 @@ class ArmModelTracker:
             return
         if steady:
             tips, bases, tau, l_cmd, _ = zip(*self._window, strict=True)
-            self._samples.append(Sample(mean_quaternions(np.stack(tips)),
-                                        None if bases[0] is None else mean_quaternions(np.stack(bases)),
-                                        np.mean(tau, axis=0), np.mean(l_cmd, axis=0)))
+            self._samples[self._index] = Sample(mean_quaternions(np.stack(tips)),
+                                                None if bases[0] is None else mean_quaternions(np.stack(bases)),
+                                                np.mean(tau, axis=0), np.mean(l_cmd, axis=0))
         self._window, self._index, self._t0 = [], self._index + 1, now_s
-        if self._index < len(POSTURES):
+        if self._index < len(STEPS):
             return
         self.running = False
         goal.q, goal.tip = self._goal_before
-        if len(self._samples) < MIN_POSTURES:
-            text = (f"the arm settled in {len(self._samples)} of {len(POSTURES)} postures (fewer than "
+        self._restore_stiffness(node)
+        settled = sum(1 for step in self._samples if STEPS[step][1] == 0.0)
+        if settled < MIN_POSTURES:
+            text = (f"the arm settled in {settled} of {len(POSTURES)} postures (fewer than "
                     f"{MIN_POSTURES}): nothing fitted")
             self.result = {"failed": text}
             self.reporter.event("warning", "calibrate_failed", text, now_s=now_s)
             return
         self._finish(now_s, node)
+
+    def _restore_stiffness(self, node) -> None:
+        if self._stiffness_before is not None:
+            node.controller.set_stiffness(self._stiffness_before)
 
     def _steady(self, node) -> bool:
         """The arm held still while a posture was averaged (its two halves within ``STEADY_DEG``)."""
@@ -386,8 +445,12 @@ class ArmModelTracker:
         gravity0 = np.asarray(zero.get("gravity_base", self.gravity), dtype=float)
         tensions0 = np.asarray(zero.get("tensions_N", np.zeros(node.geometry.n_tendons)), dtype=float)
         try:
-            model, estimator, report = fit(node.geometry, node.estimator, self._samples, self.model, gravity0,
-                                           tensions0)
+            pair = (tuple(self._samples[step] for step in COCONTRACTION_PAIR)
+                    if all(step in self._samples for step in COCONTRACTION_PAIR) else None)
+            # The co-contraction step measures k_t; in the statics fit it would weigh the straight posture twice.
+            postures = [sample for step, sample in self._samples.items() if STEPS[step][1] == 0.0]
+            model, estimator, report = fit(node.geometry, node.estimator, postures, self.model, gravity0, tensions0,
+                                           cocontraction=pair)
         except (EstimationError, np.linalg.LinAlgError, ValueError) as exc:
             self.result = {"failed": f"calibration fit failed: {exc}"}
             self.reporter.event("warning", "calibrate_failed", self.result["failed"], now_s=now_s)
@@ -442,4 +505,5 @@ class ArmModelTracker:
         return result
 
 
-__all__ = ["POSTURES", "ArmModelTracker", "Sample", "apply_saved_model", "config_with_model", "fit", "model_path"]
+__all__ = ["POSTURES", "STEPS", "ArmModelTracker", "Sample", "apply_saved_model", "cocontraction_stiffness",
+           "config_with_model", "fit", "model_path"]

@@ -8,7 +8,8 @@ import numpy as np
 
 from pcc.geometry import ArmGeometry, to_kappa
 from pcc.rotations import rotation_from_rpy_deg, rotation_to_quaternion
-from topside.calibrate import POSTURES, Sample, _geometry_with, cocontraction_stiffness, fit
+from topside import calibrate as cal
+from topside.calibrate import POSTURES, Sample, _geometry_with, fit
 from topside.config import TopsideConfig
 from topside.estimation import Estimator
 from topside.shape import ArmModel, gravity_forces, sag
@@ -140,13 +141,21 @@ def test_the_cocontraction_step_measures_the_tendon_stiffness_with_the_bend_that
     k_after[1, 0] = math.radians(0.05)
     d_l = np.full(12, -1.2e-3)
     after = Sample(np.zeros((3, 4)), None, 1.5 + k_t * (a @ k_after.reshape(-1) - d_l), d_l)
-    assert math.isclose(cocontraction_stiffness(geometry, np.zeros((3, 2)), k_after, before, after), k_t,
+    assert math.isclose(cal.cocontraction_stiffness(geometry, np.zeros((3, 2)), k_after, before, after), k_t,
                         rel_tol=1e-9)
     # No step to speak of (the drives barely moved) and slack tendons measure nothing.
     still = Sample(np.zeros((3, 4)), None, np.full(12, 1.6), np.full(12, -1e-5))
-    assert cocontraction_stiffness(geometry, np.zeros((3, 2)), np.zeros((3, 2)), before, still) is None
+    assert cal.cocontraction_stiffness(geometry, np.zeros((3, 2)), np.zeros((3, 2)), before, still) is None
     slack = Sample(np.zeros((3, 4)), None, np.full(12, 0.2), np.zeros(12))
-    assert cocontraction_stiffness(geometry, np.zeros((3, 2)), np.zeros((3, 2)), slack, after) is None
+    assert cal.cocontraction_stiffness(geometry, np.zeros((3, 2)), np.zeros((3, 2)), slack, after) is None
+    # Each tendon's own: the same 4200 N/m for all, and a frayed one that measures a third of it is named.
+    each = cal.cocontraction_each(geometry, np.zeros((3, 2)), k_after, before, after)
+    np.testing.assert_allclose(each, k_t, rtol=1e-9)
+    assert cal.odd_tendons(each) == []
+    each[7] = k_t / 3.0
+    assert cal.odd_tendons(each) == [7]
+    each[:6] = np.nan  # slack or unmoved tendons are neither counted nor named
+    assert cal.odd_tendons(each) == [7]
 
 
 def test_topside_calibrate_on_the_bead_twin_finds_its_tendon_stiffness():
@@ -163,6 +172,7 @@ def test_topside_calibrate_on_the_bead_twin_finds_its_tendon_stiffness():
         assert report["tendon_stiffness_from"] == "co-contraction step"
         k_t = report["after"]["tendon_stiffness_N_per_m"]
         assert abs(k_t - 2400.0) < 0.05 * 2400.0, k_t
+        assert report["odd_tendons"] == [], report["tendon_stiffness_each_N_per_m"]
         # In force at once, and the arm's pretension is back where the operator had it.
         assert node.config.model.tendon_stiffness_N_per_m == k_t
         np.testing.assert_array_equal(node.controller.extra_pretension_N, np.zeros(3))

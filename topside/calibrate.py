@@ -102,6 +102,8 @@ COCONTRACTION_N = 5.0
 """The pretension step (N, every segment) after the last (straight) posture that measures the tendon stiffness."""
 COCONTRACTION_MIN_M = 2e-4
 """A step whose tendons' stretch changed by less than this (RMS, m) measures no stiffness (the fit's is kept)."""
+TENDON_CHECK_FACTOR = 1.5
+"""A tendon whose step stiffness is this many times off the others' median is reported (``calibrate_tendon``)."""
 STEPS = (*((p, 0.0) for p in POSTURES), (POSTURES[-1], COCONTRACTION_N))
 """What ``topside calibrate`` drives: (posture, pretension added to every segment, N); the last two steps are the
 co-contraction pair, at the end so that the postures are not taken after a pretension cycle (the tendons' friction
@@ -270,6 +272,28 @@ def cocontraction_stiffness(geometry: ArmGeometry, k_before: np.ndarray, k_after
     return k_t if k_t > 0.0 else None
 
 
+def cocontraction_each(geometry: ArmGeometry, k_before: np.ndarray, k_after: np.ndarray, before: Sample,
+                       after: Sample, taut_N: float = 1.0) -> np.ndarray:
+    """Each tendon's stiffness (N/m) from the same step, ``d tau_j / d s_j``; NaN for a tendon slack in either
+    sample or whose stretch moved by less than ``COCONTRACTION_MIN_M`` (a health check: a tendon far from the
+    others is frayed, slipping at its anchor or routed wrong)."""
+    a = geometry.tendon_jacobian_kappa()
+    d_stretch = a @ (np.asarray(k_after) - np.asarray(k_before)).reshape(-1) - (after.l_cmd_m - before.l_cmd_m)
+    d_tau = after.tensions_N - before.tensions_N
+    ok = (before.tensions_N > taut_N) & (after.tensions_N > taut_N) & (np.abs(d_stretch) >= COCONTRACTION_MIN_M)
+    return np.where(ok, d_tau / np.where(ok, d_stretch, 1.0), np.nan)
+
+
+def odd_tendons(each_N_per_m: np.ndarray, factor: float = TENDON_CHECK_FACTOR) -> list[int]:
+    """The tendons whose step stiffness is more than ``factor`` times off the median of the others measured."""
+    known = each_N_per_m[np.isfinite(each_N_per_m)]
+    if known.size < 3:
+        return []
+    median = float(np.median(known))
+    return [int(j) for j in np.flatnonzero(np.isfinite(each_N_per_m))
+            if not median / factor <= each_N_per_m[j] <= median * factor]
+
+
 def fit(geometry: ArmGeometry, estimator: Estimator, samples: list[Sample], model: ArmModel,
         gravity_at_zero: np.ndarray, tensions_at_zero: np.ndarray,
         cocontraction: tuple[Sample, Sample] | None = None) -> tuple[ArmModel, Estimator, dict]:
@@ -295,10 +319,11 @@ def fit(geometry: ArmGeometry, estimator: Estimator, samples: list[Sample], mode
                                  prior, **scales)
     k_zero = x[:2 * n].reshape(n, 2)
     ks = [est.estimate_kappa(s.tips, base_imu_wxyz=s.base) for s in samples]
-    k_t_step = None
+    k_t_step, each = None, np.full(geometry.n_tendons, np.nan)
     if cocontraction is not None:
         k_before, k_after = (est.estimate_kappa(s.tips, base_imu_wxyz=s.base) for s in cocontraction)
         k_t_step = cocontraction_stiffness(geometry, k_before, k_after, *cocontraction)
+        each = cocontraction_each(geometry, k_before, k_after, *cocontraction)
     r_p, k_t, tendon_rms = _tendon_fit(geometry, ks, k_zero, samples, k_t=k_t_step)
     if math.isfinite(k_t):
         routed = _geometry_with(geometry, r_p)
@@ -310,6 +335,8 @@ def fit(geometry: ArmGeometry, estimator: Estimator, samples: list[Sample], mode
                       round(k_t, 1), round(r_p, 5), model.friction_moment_Nm)
     report.update({"postures": len(samples), "tendon_rms_N": tendon_rms, "arm_twists": "twist_scale_rad" in scales,
                    "tendon_stiffness_from": "co-contraction step" if k_t_step is not None else "postures",
+                   "tendon_stiffness_each_N_per_m": [round(float(v), 1) if math.isfinite(v) else None for v in each],
+                   "odd_tendons": odd_tendons(each),
                    "before": _model_dict(model), "after": _model_dict(fitted),
                    "k_zero_deg": np.degrees(k_zero).round(3).tolist(),
                    "k_zero_change_deg": np.degrees(k_zero - estimator.k_zero).round(3).tolist(),
@@ -463,6 +490,12 @@ class ArmModelTracker:
         if path is not None:
             path.write_text(json.dumps({"model": _model_dict(model), "report": report}, indent=1))
             node.zeroing.save(now_s, estimator)
+        each = report["tendon_stiffness_each_N_per_m"]
+        for j in report["odd_tendons"]:
+            others = [v for i, v in enumerate(each) if v is not None and i != j]
+            self.reporter.event("warning", "calibrate_tendon", f"tendon {j} measures {each[j]:.0f} N/m in the "
+                                f"co-contraction step, the others {min(others):.0f}-{max(others):.0f} N/m: check it "
+                                "for fraying, a slipping anchor or its routing", now_s=now_s)
         self.reporter.event("info", "calibrated", f"statics residual {report['statics_rms_before_Nm']:.3f} -> "
                             f"{report['statics_rms_after_Nm']:.3f} N m over {report['postures']} postures; "
                             f"fit {report['after']}; zero moved {report['k_zero_change_deg']} deg", now_s=now_s)
@@ -505,5 +538,5 @@ class ArmModelTracker:
         return result
 
 
-__all__ = ["POSTURES", "STEPS", "ArmModelTracker", "Sample", "apply_saved_model", "cocontraction_stiffness",
-           "config_with_model", "fit", "model_path"]
+__all__ = ["POSTURES", "STEPS", "ArmModelTracker", "Sample", "apply_saved_model", "cocontraction_each",
+           "cocontraction_stiffness", "config_with_model", "fit", "model_path", "odd_tendons"]

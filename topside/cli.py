@@ -325,7 +325,7 @@ def add_parsers(sub) -> None:
     p = operator_parser("calibrate", "drive the calibration postures (arm ACTIVE), fit the nominal model, save it "
                         "beside the zero")
     p.add_argument("--reason")
-    p.add_argument("--wait", type=float, default=180.0, help="seconds to wait for the fit (default 180)")
+    p.add_argument("--wait", type=float, default=240.0, help="seconds to wait for the fit (default 240)")
     p.set_defaults(func=cmd_calibrate)
 
     p = operator_parser("goto", "send a set-point: --deg PHI1 THETA1 PHI2 THETA2 ... or --xyz X Y Z (metres)")

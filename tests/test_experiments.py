@@ -175,6 +175,18 @@ def test_short_zenoh_posture_experiment_on_real_processes(tmp_path):
     assert (out / "posture_improved.png").exists()
 
 
+@pytest.mark.long
+def test_the_zenoh_driver_calibrates_the_arm_before_the_windows_when_asked():
+    # `topside experiment --zenoh --calibrate`: the real topside process drives its calibration postures (real
+    # time, 80-180 s) and the driver waits for the fit's event.
+    from lab.experiments.runner_zenoh import ZenohDriver
+
+    with ZenohDriver("improved", pcc_plant(), calibrate=True) as driver:
+        assert driver.calibration["event"] == "calibrated", driver.calibration
+        assert "statics residual" in driver.calibration["text"]
+        assert driver.latest.mode == "ACTIVE"
+
+
 def test_a_bead_twin_report_does_not_call_its_twin_pcc():
     from lab.experiments.report import _differences
 

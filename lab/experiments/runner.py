@@ -101,7 +101,7 @@ def run_job(spec: JobSpec, progress=None, status=None, keep_recording: bool | No
                 status(state, label["text"])
 
         driver = ZenohDriver(spec.controller, plant, log_dir=spec.log_dir, status=on_status,
-                             config_file=spec.config_file, console_port=spec.console_port)
+                             config_file=spec.config_file, console_port=spec.console_port, calibrate=spec.calibrate)
     else:
         from lab.experiments.runner_lockstep import LockstepDriver
 

@@ -5,7 +5,9 @@
     topside run --sim --servo-port DIR/servo --auto-zero --connect tcp/127.0.0.1:P --controller C
 
 The topside runs on :func:`operator_config_file`: the given TOML (or the defaults) with what the twin's
-operator knows of how the twin is built (``lab.harness.twin_operator_config``), as the lockstep runs do. The
+operator knows of how the twin is built (``lab.harness.twin_operator_config``), as the lockstep runs do. With
+``calibrate`` the driver asks the topside to calibrate once the arm is ACTIVE (the ``calibrate`` mode request, as
+``topside calibrate`` sends it) and waits for the fit's event before the windows start. The
 driver subscribes to ``ArmState`` (estimate and goal) and ``SimTruth`` (twin truth); each ArmState
 is paired with the latest truth. The processes are stopped (SIGINT, then SIGKILL) on close, always.
 """
@@ -30,7 +32,18 @@ import numpy as np
 
 from lab.experiments.schedule import ExperimentError, Recording
 from lab.launch import Managed, free_port
-from protocol import ArmState, ProtocolError, Setpoint, SimCommand, SimTruth, decode, keys, open_transport
+from protocol import (
+    ArmState,
+    Event,
+    ModeCommand,
+    ProtocolError,
+    Setpoint,
+    SimCommand,
+    SimTruth,
+    decode,
+    keys,
+    open_transport,
+)
 from protocol.transport import Publisher
 from sim.plant import Plant, dump_default_toml, toml_value
 
@@ -38,6 +51,10 @@ log = logging.getLogger(__name__)
 
 READY_TIMEOUT_S = 40.0
 """Wall-clock seconds allowed for the processes to start, zero the arm and reach ACTIVE."""
+CALIBRATE_TIMEOUT_S = 300.0
+"""Wall-clock seconds allowed for ``topside calibrate``'s postures (real time on this driver)."""
+CALIBRATE_DONE = ("calibrated", "calibrate_refused", "calibrate_aborted", "calibrate_failed")
+"""The events that end a calibration: the fit, or why there is none."""
 STOP_TIMEOUT_S = 5.0
 ARM_ID = "arm0"
 
@@ -82,8 +99,13 @@ class ZenohDriver:
     """
 
     def __init__(self, controller: str, plant: Plant, *, log_dir: str | Path | None = None,
-                 status=None, config_file: str | Path | None = None, console_port: int | None = None) -> None:
+                 status=None, config_file: str | Path | None = None, console_port: int | None = None,
+                 calibrate: bool = False) -> None:
         self.controller = controller
+        self.calibrate = calibrate
+        self.calibration: dict | None = None
+        """How ``topside calibrate`` ended when run first (``calibrate=True``): the event's code and text."""
+        self._events: list[Event] = []
         self.console_port = console_port
         self.config_file = None if config_file is None else Path(config_file).resolve()
         self.plant = plant
@@ -139,12 +161,30 @@ class ZenohDriver:
         self.publisher = Publisher(self.transport, "experiment")
         self.transport.subscribe(keys.state(ARM_ID), self._on_sample)
         self.transport.subscribe(keys.sim(ARM_ID, "truth"), self._on_sample)
+        self.transport.subscribe(keys.event(ARM_ID), self._on_sample)  # (long before a calibration asks for one)
         seen = threading.Event()
         self.transport.watch_liveliness(keys.alive(ARM_ID, "topside"), lambda key, alive: alive and seen.set())
         self._wait(seen.is_set, READY_TIMEOUT_S, "the topside node's liveliness token")
         self._wait(lambda: self.latest is not None and self.latest.mode == "ACTIVE" and self._truth is not None,
                    READY_TIMEOUT_S, "the arm to be zeroed and ACTIVE")
+        if self.calibrate:
+            self._calibrate()
         self._t0 = time.monotonic()
+
+    def _calibrate(self) -> None:
+        """``topside calibrate`` on the twin, as an operator would, before the windows (not counted in them)."""
+        self.publisher.send(keys.cmd_mode(ARM_ID), ModeCommand(mode="calibrate", reason="experiment --calibrate"))
+
+        def ended():
+            with self._lock:
+                return next((e for e in self._events if e.code in CALIBRATE_DONE), None)
+
+        self._wait(ended, CALIBRATE_TIMEOUT_S, "topside calibrate to end")
+        event = ended()
+        self.calibration = {"event": event.code, "text": event.text}
+        if event.code != "calibrated":  # as on the arm: the operator goes on with the nominal model
+            log.warning("topside calibrate: %s: %s", event.code, event.text)
+        self.advance(2.0)
 
     def _spawn(self, name: str, argv: list[str]) -> None:
         self.procs.append((name, Managed(name, argv, self.log_dir / f"{name}.log").start().proc))
@@ -207,7 +247,9 @@ class ZenohDriver:
             return
         now = time.monotonic()
         with self._lock:
-            if isinstance(message, SimTruth):
+            if isinstance(message, Event):
+                self._events.append(message)
+            elif isinstance(message, SimTruth):
                 self._truth = message
             elif isinstance(message, ArmState):
                 self.latest = message

@@ -9,6 +9,7 @@ BNO055, sensor order = segment order), ``load_cells`` a ``SimLoadCells`` (volts 
     servo_crc {id, count}             servo_no_answer {id, on}        servo_overload {id}
     loadcell_disconnect {channel}     loadcell_reconnect {channel}    (a disconnected channel reads 0.0 V)
     tendon_break {tendon}             tendon_repair {tendon}          reset_disturbances {}
+    vehicle_yaw {turn_deg, rate_deg_s} (the vehicle turns about the vertical from now: every IMU's heading)
 
 Commands arrive on the transport's thread; they are queued and applied at the start of the next tick.
 Anything malformed is logged and ignored. IMU faults belong to the subsea node's own emulators.
@@ -173,6 +174,9 @@ class TwinNode:
         force = [float(params[name]) for name in ("fx", "fy", "fz")]
         self.twin.add_point_force(float(params["s_m"]), force, now, now + duration)
 
+    def _vehicle_yaw(self, params) -> None:
+        self.twin.yaw_vehicle(float(params["turn_deg"]), float(params["rate_deg_s"]))
+
     def _servo_crc(self, params) -> None:
         self._servo(params).corrupt_next_status(_index(params, "count", 0, 1_000_000))
 
@@ -230,4 +234,5 @@ _ACTIONS = {
     "tendon_break": TwinNode._tendon_break,
     "tendon_repair": TwinNode._tendon_repair,
     "reset_disturbances": TwinNode._reset_disturbances,
+    "vehicle_yaw": TwinNode._vehicle_yaw,
 }

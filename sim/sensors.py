@@ -58,14 +58,36 @@ class ImuModel:
         self.distortion_rad = [math.radians(v) for v in _per_sensor(imu.heading_distortion_deg, n)]
         """Per sensor (the tip IMUs, then the base IMU), the amplitude of its heading distortion."""
         self.distortion_phase_rad = [math.radians(v) for v in _per_sensor(imu.heading_distortion_phase_deg, n)]
+        self._yaw_from_rad = self._yaw_to_rad = self._yaw_t0_s = self._yaw_rate_rad_s = 0.0
         self.base_imu = imu.base_imu
         if self.base_imu:
             # The base IMU is a "tip" that never bends: identity rotation, its own mounting, listed last.
             self._mount.append(rotation_from_rpy_deg(*imu.base_mount_rpy_deg).ravel().tolist())
 
+    def yaw_vehicle(self, turn_rad: float, rate_rad_s: float, now_s: float) -> None:
+        """The vehicle (and the arm on it) turns by ``turn_rad`` about the world's vertical from ``now_s`` on, at
+        ``rate_rad_s``: every IMU's heading with it (the swing of a compass). Gravity in the base frame, and so
+        the arm's mechanics, do not change. Example: ``yaw_vehicle(2 pi, radians(10), t)`` turns a full circle
+        in 36 s."""
+        if not (math.isfinite(turn_rad) and math.isfinite(rate_rad_s) and rate_rad_s > 0.0):
+            raise ValueError(f"a vehicle yaw needs a finite turn and a rate > 0, got {turn_rad!r}, {rate_rad_s!r}")
+        self._yaw_from_rad = self.vehicle_yaw_rad(now_s)
+        self._yaw_to_rad = self._yaw_from_rad + turn_rad
+        self._yaw_t0_s, self._yaw_rate_rad_s = now_s, rate_rad_s
+
+    def vehicle_yaw_rad(self, time_s: float) -> float:
+        """How far the vehicle has turned about the world's vertical by ``time_s`` (rad, 0 at the start)."""
+        left = self._yaw_to_rad - self._yaw_from_rad
+        done = min(self._yaw_rate_rad_s * max(time_s - self._yaw_t0_s, 0.0), abs(left))
+        return self._yaw_from_rad + math.copysign(done, left)
+
+    def _world_yaw_rad(self, time_s: float) -> float:
+        return self.drift_rad_s * time_s + self.vehicle_yaw_rad(time_s)
+
     def true_orientations(self, tip_rotations: np.ndarray, time_s: float) -> np.ndarray:
-        """Sensor-to-world rotations (n, 3, 3) without noise, including the heading drift and distortion."""
-        drift = rotation_from_rpy_deg(0.0, 0.0, math.degrees(self.drift_rad_s * time_s))
+        """Sensor-to-world rotations (n, 3, 3) without noise, including the heading drift, the vehicle's yaw and
+        the distortion."""
+        drift = rotation_from_rpy_deg(0.0, 0.0, math.degrees(self._world_yaw_rad(time_s)))
         rot = (drift @ self.base_to_world) @ tip_rotations @ self.mount
         return np.array([np.reshape(self._distorted(r.ravel().tolist(), i), (3, 3)) for i, r in enumerate(rot)])
 
@@ -106,7 +128,7 @@ class ImuModel:
         if with_base and self.base_imu:
             tip_rotations = [*tip_rotations, _IDENTITY9]
         n = len(tip_rotations)
-        yaw = self.drift_rad_s * time_s
+        yaw = self._world_yaw_rad(time_s)
         cy, sy = math.cos(yaw), math.sin(yaw)
         b = self._base_to_world
         world = [cy * b[0] - sy * b[3], cy * b[1] - sy * b[4], cy * b[2] - sy * b[5],

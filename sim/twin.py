@@ -8,6 +8,7 @@ never reads the controller; the controller never reads the plant.
 from __future__ import annotations
 
 import logging
+import math
 from pathlib import Path
 
 import numpy as np
@@ -118,6 +119,11 @@ class Twin:
         if self.beads:
             return mech.tip_rotations().reshape(-1, 9).tolist()
         return tip_rotations_scalar(mech.k.ravel().tolist(), mech._lengths_list)
+
+    def yaw_vehicle(self, turn_deg: float, rate_deg_s: float) -> None:
+        """The vehicle turns by ``turn_deg`` about the vertical, from now, at ``rate_deg_s`` (the IMUs' headings
+        with it; ``ImuModel.yaw_vehicle``)."""
+        self.imu.yaw_vehicle(math.radians(turn_deg), math.radians(rate_deg_s), self.time_s)
 
     def imu_quaternions(self) -> np.ndarray:
         """What each tip BNO055 reports now, (n, 4) in (w, x, y, z) (mounted, drifted, distorted, noisy,

@@ -86,6 +86,13 @@ def test_point_force_starts_now_and_ends_after_its_duration(rig):
     assert rig.twin.tip_xyz()[0] > 0.01  # the arm is pushed along +x while the force acts
 
 
+def test_vehicle_yaw_command_turns_the_imus_headings(rig):
+    rig.run(0.1)
+    rig.command("vehicle_yaw", turn_deg=30.0, rate_deg_s=100.0)
+    rig.run(0.5)
+    assert rig.twin.imu.vehicle_yaw_rad(rig.twin.time_s) == pytest.approx(math.radians(30.0))
+
+
 def test_servo_fault_commands_reach_the_emulators(rig):
     rig.command("servo_crc", id=3, count=2)
     rig.command("servo_no_answer", id=4, on=1)

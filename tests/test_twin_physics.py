@@ -270,3 +270,34 @@ def test_each_imu_can_have_its_own_heading_distortion():
     assert pcc_plant({"imu": {"heading_distortion_deg": [1.0, 2.0, 3.0, 0.5]}}).imu.heading_distortion_deg == \
         (1.0, 2.0, 3.0, 0.5)
 
+
+
+def test_a_vehicle_yaw_turns_every_imu_heading_and_leaves_the_arm_alone():
+    # The swing of a compass: the vehicle turns a quarter circle at 10 deg/s. Without distortion every sensor's
+    # heading turns with it and the orientations between sensors stay; with it, each reads the one-cycle error
+    # of its own heading as it turns (what a compass calibration can see).
+    def twin_with(distortion_deg):
+        return Twin(pcc_plant({"imu": {"noise_deg": 0.0, "heading_drift_deg_per_min": 0.0,
+                                       "heading_distortion_deg": distortion_deg}}))
+
+    def heading_deg(rot):
+        return np.degrees(np.arctan2(rot[:, 1, 0], rot[:, 0, 0]))
+
+    twin = twin_with(0.0)
+    tips = twin.frames()[1:, :3, :3]
+    r0 = twin.imu.true_orientations(tips, 0.0)
+    twin.imu.yaw_vehicle(math.radians(90.0), math.radians(10.0), 1.0)
+    assert twin.imu.vehicle_yaw_rad(5.5) == pytest.approx(math.radians(45.0))
+    r1 = twin.imu.true_orientations(tips, 20.0)  # done after 9 s: 90 deg, and no further
+    np.testing.assert_allclose(np.remainder(heading_deg(r1) - heading_deg(r0), 360.0), 90.0, atol=1e-9)
+    np.testing.assert_allclose(r1[1].T @ r1[2], r0[1].T @ r0[2], atol=1e-12)
+    np.testing.assert_allclose(r1[:, 2, 2], r0[:, 2, 2], atol=1e-12)  # tilt: gravity in each sensor unchanged
+    distorted = twin_with(3.0)
+    d0 = distorted.imu.true_orientations(tips, 0.0)
+    distorted.imu.yaw_vehicle(math.radians(90.0), math.radians(10.0), 0.0)
+    d1 = distorted.imu.true_orientations(tips, 20.0)
+    h0 = np.radians(heading_deg(r0))
+    expected = 90.0 + 3.0 * (np.sin(h0 + math.radians(90.0)) - np.sin(h0))
+    np.testing.assert_allclose(np.remainder(heading_deg(d1) - heading_deg(d0), 360.0), expected, atol=1e-6)
+    with pytest.raises(ValueError, match="rate > 0"):
+        twin.imu.yaw_vehicle(1.0, 0.0, 0.0)

@@ -158,7 +158,7 @@ def test_the_cocontraction_step_measures_the_tendon_stiffness_with_the_bend_that
     assert cal.odd_tendons(each) == [7]
 
 
-def test_topside_calibrate_on_the_bead_twin_finds_its_tendon_stiffness():
+def test_topside_calibrate_on_the_bead_twin_finds_its_tendon_stiffness_and_compass():
     """The whole routine, lockstep, on a bead twin whose tendon paths are 2400 N/m (the topside's nominal model
     says 3000; the default plant's are 6000)."""
     from lab.experiments.runner_lockstep import LockstepDriver
@@ -173,6 +173,14 @@ def test_topside_calibrate_on_the_bead_twin_finds_its_tendon_stiffness():
         k_t = report["after"]["tendon_stiffness_N_per_m"]
         assert abs(k_t - 2400.0) < 0.05 * 2400.0, k_t
         assert report["odd_tendons"] == [], report["tendon_stiffness_each_N_per_m"]
+        # The compass swings (the harness turns the twin's vehicle when asked): every IMU reads the plant's
+        # 3 deg sin(heading), a = 3 deg, b = 0, the base IMU too; the law holds the arm again afterwards.
+        assert report["compass"]["swings"] == 2
+        np.testing.assert_allclose(report["heading_error_deg"], [[3.0, 0.0]] * 3, atol=0.3)
+        np.testing.assert_allclose(report["base_heading_error_deg"], [3.0, 0.0], atol=0.3)
+        np.testing.assert_allclose(node.estimator.base_heading_error, np.radians(report["base_heading_error_deg"]),
+                                   atol=1e-5)
+        assert not node.commands.model.motors_held
         # In force at once, and the arm's pretension is back where the operator had it.
         assert node.config.model.tendon_stiffness_N_per_m == k_t
         np.testing.assert_array_equal(node.controller.extra_pretension_N, np.zeros(3))

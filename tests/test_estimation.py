@@ -207,6 +207,44 @@ def test_a_saved_zero_keeps_its_heading_offset_and_drawing():
     assert back.heading_offset_rad == pytest.approx(math.radians(-3.0), abs=2e-3)
 
 
+def test_the_base_imus_heading_error_is_taken_out_as_the_vehicle_turns_and_saved_with_the_zero():
+    # A base IMU reading 3 deg sin(h) too far (a compass error), the vehicle turned by 60 deg after the zero: the
+    # vertical turn moves every heading, and so the base's error, which reads as a turn of the whole arm
+    # against the base. With the error known the estimate stays exact; a restored zero keeps it.
+    from topside.estimation import heading_corrected
+
+    rng = np.random.default_rng(17)
+    base_world, base_imu, at_zero, tips = _heading_scene(rng, 0.0)
+    ab = (math.radians(3.0), 0.0)
+
+    def distorted(q):  # the reading whose correction is q: heading_corrected inverted by fixed point
+        q = np.asarray(q, dtype=float)
+        out = q
+        for _ in range(30):
+            w, x, y, z = out
+            h = math.atan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
+            out = quaternion_multiply(_yaw(ab[0] * math.sin(h) + ab[1] * math.cos(h)), q)
+        np.testing.assert_allclose(heading_corrected(tuple(out), *ab), q, atol=1e-12)
+        return out
+
+    turn = _yaw(math.radians(60.0))
+    q = np.radians([[-90.0, 40.0], [30.0, 25.0], [150.0, 35.0]])
+    est = Estimator(PAPER, base_quat_wxyz=base_world)
+    est.base_heading_error = np.array(ab)
+    est.zero(at_zero, base_imu_wxyz=distorted(base_imu))
+    turned_tips = quaternion_multiply(np.stack([turn] * 3), tips(q))
+    turned_base = distorted(quaternion_multiply(turn, base_imu))
+    np.testing.assert_allclose(est.estimate_kappa(turned_tips, base_imu_wxyz=turned_base), to_kappa(q), atol=1e-6)
+    blind = Estimator(PAPER, base_quat_wxyz=base_world)
+    blind.zero(at_zero, base_imu_wxyz=distorted(base_imu))
+    assert np.abs(blind.estimate_kappa(turned_tips, base_imu_wxyz=turned_base) - to_kappa(q)).max() > 1e-3
+    back = Estimator(PAPER)
+    back.restore(est.calibration())
+    np.testing.assert_allclose(back.estimate_kappa(turned_tips, base_imu_wxyz=turned_base), to_kappa(q), atol=1e-6)
+    back.rezero(np.zeros((3, 2)))  # from the raw zero readings, corrected again
+    np.testing.assert_allclose(back.estimate_kappa(turned_tips, base_imu_wxyz=turned_base), to_kappa(q), atol=1e-6)
+
+
 def test_mounts_far_apart_in_yaw_fix_no_common_offset():
     """Holsters 3, 5 and 6 deg off the drawing (the hard plant's): their mean would read as heading, so the
     zero keeps everything in the mountings, as without a drawing, and says why."""

@@ -4,7 +4,9 @@
 :class:`topside.shape.ShapeEstimator` every cycle and, on ``topside calibrate`` (a ``calibrate`` mode
 request while ACTIVE), drives :data:`STEPS` under control (the :data:`POSTURES`, then the last of them, straight,
 again with every segment's pretension ``COCONTRACTION_N`` higher), ``HOLD_S`` each (up to ``HOLD_MAX_S`` until it
-settles), averaging the last ``AVERAGE_S`` of each: tip and base quaternions, tensions, tendon commands. Then it fits:
+settles), averaging the last ``AVERAGE_S`` of each: tip and base quaternions, tensions, tendon commands. At the
+postures of ``SWING_AFTER`` it holds the servos still and asks for a compass swing (the vehicle turned a full circle;
+:mod:`topside.compass` fits every IMU's heading error from it). Then it fits:
 
 1. statics and zero: the zero's configuration ``k_zero`` (2n, it fixes the IMU mountings), the bending
    stiffness per segment ``K_i`` and the wet weight ``w`` (shared), by Gauss-Newton on the residuals
@@ -50,8 +52,10 @@ import numpy as np
 
 from pcc.geometry import ArmGeometry, canonical, to_kappa
 from pcc.ik import solve_ik
+from topside.compass import fit_swings
 from topside.config import TopsideConfig
-from topside.estimation import EstimationError, Estimator
+from topside.estimation import EstimationError, Estimator, heading_of
+from topside.least_squares import levenberg_marquardt
 from topside.shape import ArmModel, ShapeEstimator, gravity_forces, sag, tendon_forces
 from topside.zeroing import mean_quaternions
 
@@ -66,6 +70,8 @@ TWIST_SCALE_RAD = math.radians(0.1)
 """Scale of the twist residual: a PCC bend has no twist, so a zero (mounting) error shows as one."""
 HEADING_PRIOR_RAD = math.radians(3.0)
 """Prior scale of each IMU's heading-error amplitudes."""
+HELD_HEADING_RAD = math.radians(0.05)
+"""The same after a compass swing: its heading errors are held (the postures cannot tell them from a zero)."""
 TWIST_LIMIT_DEG = 0.3
 """Twist left after the fit beyond which the arm is taken to twist by itself (see :func:`fit`)."""
 ARM_TWIST_SCALE = 3.0
@@ -104,10 +110,24 @@ COCONTRACTION_MIN_M = 2e-4
 """A step whose tendons' stretch changed by less than this (RMS, m) measures no stiffness (the fit's is kept)."""
 TENDON_CHECK_FACTOR = 1.5
 """A tendon whose step stiffness is this many times off the others' median is reported (``calibrate_tendon``)."""
-STEPS = (*((p, 0.0) for p in POSTURES), (POSTURES[-1], COCONTRACTION_N))
-"""What ``topside calibrate`` drives: (posture, pretension added to every segment, N); the last two steps are the
-co-contraction pair, at the end so that the postures are not taken after a pretension cycle (the tendons' friction
-remembers it: first, the fitted zero of segment 3 moved 0.1-0.2 deg across the sag's plane)."""
+SWING_AFTER = (0, 5)
+"""The postures (indices into :data:`POSTURES`) held again for a compass swing, straight and bent: their tip
+headings sit differently against the base's, which separates the base IMU's error from the tips'."""
+SWING_SETTLE_S = 2.0
+"""The arm held this long before the swing is asked for."""
+SWING_TURN_DEG = 350.0
+"""A swing is done once the base IMU's heading has gone this far round ..."""
+SWING_MAX_S = 90.0
+"""... and skipped (``calibrate_swing_skipped``) if it has not within this long of being asked for."""
+STEPS = tuple(
+    [step for i, p in enumerate(POSTURES)
+     for step in ((p, 0.0, "sample"), *(((p, 0.0, "swing"),) if i in SWING_AFTER else ()))]
+    + [(POSTURES[-1], COCONTRACTION_N, "sample")])
+"""What ``topside calibrate`` drives: (posture, pretension added to every segment in N, what is taken there: a
+``sample`` of the held posture, or a compass ``swing``, the vehicle turned a full circle with the arm held,
+topside/compass.py). The last two steps are the co-contraction pair, at the end so that the postures are not
+taken after a pretension cycle (the tendons' friction remembers it: first, the fitted zero of segment 3 moved
+0.1-0.2 deg across the sag's plane)."""
 COCONTRACTION_PAIR = (len(STEPS) - 2, len(STEPS) - 1)
 
 
@@ -171,14 +191,15 @@ def _zero_prior(gravity_base: np.ndarray | None) -> tuple[np.ndarray, np.ndarray
 
 def _statics_fit(geometry, estimator: Estimator, samples: list[Sample], model: ArmModel, k_prior: np.ndarray,
                  iterations: int = 8, twist_scale_rad: float = TWIST_SCALE_RAD,
-                 heading_prior_rad: float = HEADING_PRIOR_RAD, gravity_at_zero: np.ndarray | None = None
-                 ) -> tuple[np.ndarray, dict]:
+                 heading_prior_rad: float = HEADING_PRIOR_RAD, gravity_at_zero: np.ndarray | None = None,
+                 heading_center: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
     """Step 1 of the module docstring; returns the parameter vector and the residual RMS before / after."""
     n = geometry.n_segments
     axes, zero_scale = _zero_prior(gravity_at_zero)
     k_nom = np.log(np.asarray(model.bending_stiffness_Nm_per_rad, dtype=float))
     w_nom = math.log(float(np.mean(model.wet_weight_N)))
     q_t = [tendon_forces(geometry, s.tensions_N).reshape(-1) for s in samples]
+    center = np.zeros(2 * n) if heading_center is None else np.asarray(heading_center, dtype=float)
 
     def residuals(x: np.ndarray, statics_only: bool = False) -> np.ndarray:
         estimator.heading_error = x[3 * n + 1:].reshape(n, 2)
@@ -198,26 +219,12 @@ def _statics_fit(geometry, estimator: Estimator, samples: list[Sample], model: A
             out.append((off @ axes.T / zero_scale).reshape(-1))
             out.append((x[2 * n:3 * n] - k_nom) / 0.7)
             out.append(np.array([(x[3 * n] - w_nom) / 0.7]))
-            out.append(x[3 * n + 1:] / heading_prior_rad)
+            out.append((x[3 * n + 1:] - center) / heading_prior_rad)
         return np.concatenate(out)
 
     x = np.concatenate([k_prior.reshape(-1), k_nom, [w_nom], estimator.heading_error.reshape(-1)])
     before = float(np.sqrt(np.mean(residuals(x, True) ** 2))) * FRICTION_SCALE_NM
-    lam = 1e-3
-    r = residuals(x)
-    for _ in range(iterations):
-        jac = np.empty((r.size, x.size))
-        for j in range(x.size):
-            dx = np.zeros_like(x)
-            dx[j] = 1e-5
-            jac[:, j] = (residuals(x + dx) - r) / 1e-5
-        h = jac.T @ jac
-        step = -np.linalg.solve(h + lam * np.diag(np.diag(h) + 1e-9), jac.T @ r)
-        r_new = residuals(x + step)
-        if r_new @ r_new < r @ r:
-            x, r, lam = x + step, r_new, lam * 0.3
-        else:
-            lam *= 10.0
+    x, _ = levenberg_marquardt(residuals, x, iterations)
     after = float(np.sqrt(np.mean(residuals(x, True) ** 2))) * FRICTION_SCALE_NM
     twist = np.concatenate([estimator.twist_rad(s.tips, base_imu_wxyz=s.base) for s in samples])
     return x, {"statics_rms_before_Nm": before, "statics_rms_after_Nm": after,
@@ -296,25 +303,35 @@ def odd_tendons(each_N_per_m: np.ndarray, factor: float = TENDON_CHECK_FACTOR) -
 
 def fit(geometry: ArmGeometry, estimator: Estimator, samples: list[Sample], model: ArmModel,
         gravity_at_zero: np.ndarray, tensions_at_zero: np.ndarray,
-        cocontraction: tuple[Sample, Sample] | None = None) -> tuple[ArmModel, Estimator, dict]:
+        cocontraction: tuple[Sample, Sample] | None = None, swings: list | None = None
+        ) -> tuple[ArmModel, Estimator, dict]:
     """Fit the model to the postures' ``samples`` (see the module docstring). ``estimator`` (zeroed, with its
     readings kept) is copied; ``cocontraction`` is the straight posture before and after the pretension step
-    (None: ``k_t`` is fitted from the postures). Returns the fitted model, the re-zeroed estimator and the
-    report."""
+    (None: ``k_t`` is fitted from the postures); ``swings`` the compass swings' readings (topside/compass.py:
+    with one or more, the IMUs' heading errors are theirs, held in the statics fit). Returns the fitted model,
+    the re-zeroed estimator and the report."""
     est = Estimator(geometry)
     est.restore(estimator.calibration())
     n = geometry.n_segments
     prior = sag(_geometry_with(geometry, model.proximal_routing_radius_m), model, gravity_at_zero,
                 tensions_at_zero).k
     scales = {"gravity_at_zero": gravity_at_zero}
+    compass = None
+    if swings:
+        tips_ab, base_ab, compass = fit_swings(swings)
+        est.heading_error, est.base_heading_error = tips_ab, base_ab
+        est.rezero(est.k_zero)
+        scales.update(heading_center=tips_ab.reshape(-1), heading_prior_rad=HELD_HEADING_RAD)
     x, report = _statics_fit(_geometry_with(geometry, model.proximal_routing_radius_m), est, samples, model, prior,
                              **scales)
     if report["twist_rms_after_deg"] > TWIST_LIMIT_DEG:
         # The arm twists by itself (a bead chain under load does): the twist no longer tells a zero or heading
-        # error apart, so it is weighted by what is left of it and the heading errors are held near zero.
-        est.heading_error[:] = 0.0
-        scales.update(twist_scale_rad=ARM_TWIST_SCALE * math.radians(report["twist_rms_after_deg"]),
-                      heading_prior_rad=math.radians(0.3))
+        # error apart, so it is weighted by what is left of it and the heading errors are held near zero (or
+        # where the compass swing put them).
+        scales.update(twist_scale_rad=ARM_TWIST_SCALE * math.radians(report["twist_rms_after_deg"]))
+        if compass is None:
+            est.heading_error[:] = 0.0
+            scales.update(heading_prior_rad=math.radians(0.3))
         x, report = _statics_fit(_geometry_with(geometry, model.proximal_routing_radius_m), est, samples, model,
                                  prior, **scales)
     k_zero = x[:2 * n].reshape(n, 2)
@@ -335,6 +352,8 @@ def fit(geometry: ArmGeometry, estimator: Estimator, samples: list[Sample], mode
                       round(k_t, 1), round(r_p, 5), model.friction_moment_Nm)
     report.update({"postures": len(samples), "tendon_rms_N": tendon_rms, "arm_twists": "twist_scale_rad" in scales,
                    "tendon_stiffness_from": "co-contraction step" if k_t_step is not None else "postures",
+                   "compass": compass,
+                   "base_heading_error_deg": np.degrees(est.base_heading_error).round(3).tolist(),
                    "tendon_stiffness_each_N_per_m": [round(float(v), 1) if math.isfinite(v) else None for v in each],
                    "odd_tendons": odd_tendons(each),
                    "before": _model_dict(model), "after": _model_dict(fitted),
@@ -361,6 +380,14 @@ class ArmModelTracker:
         self.running = False
         self._set(config, ArmModel.from_config(config))
         self._samples: dict[int, Sample] = {}
+        self._swings: list[list[tuple]] = []
+        self._swing: list[tuple] | None = None
+        self._swing_heading = self._swing_turned = 0.0
+        self.swing_wanted = False
+        """Set when a compass swing is asked for (the twin's harness turns the vehicle and clears it)."""
+        self.motors_held = False
+        """During a compass swing the servos hold their positions and the law is not run: under the loop the
+        compass's error would move the arm until the estimate stood still, and hide itself."""
         self._window: list[tuple] = []
         self._stiffness_before: np.ndarray | None = None
         self._index = 0
@@ -385,6 +412,7 @@ class ArmModelTracker:
             self.reporter.event("warning", "calibrate_refused", why, now_s=now_s)
             return
         self.running, self._samples, self._window, self._index, self._t0 = True, {}, [], 0, now_s
+        self._swings, self._swing, self.swing_wanted = [], None, False
         self.result = None
         self._goal_before = None
         self._stiffness_before = None
@@ -409,18 +437,22 @@ class ArmModelTracker:
     def _step(self, now_s: float, node) -> None:
         goal = node.commands.goal
         if not self.reporter.safety.active:
-            self.running = False
+            self.running = self.motors_held = False
             self._restore_stiffness(node)
             self.reporter.event("warning", "calibrate_aborted", "calibration aborted: the arm left ACTIVE", now_s=now_s)
             return
         if self._goal_before is None:
             self._goal_before = (goal.q.copy(), goal.tip)
             self._stiffness_before = node.controller.extra_pretension_N.copy()
-        rows, extra_N = STEPS[self._index]  # a longer arm repeats the three segments' pattern
+        rows, extra_N, kind = STEPS[self._index]  # a longer arm repeats the three segments' pattern
         node.controller.set_stiffness(self._stiffness_before + extra_N)
         q_d = canonical(np.radians(np.asarray([rows[i % len(rows)] for i in range(len(goal.q))], dtype=float)))
         goal.q, goal.tip = q_d, None
         elapsed = now_s - self._t0
+        if kind == "swing":
+            if self._swing_step(now_s, elapsed, node):
+                self._window, self._index, self._t0 = [], self._index + 1, now_s
+            return
         if elapsed >= HOLD_S - AVERAGE_S and node._last_quats is not None:
             hw = node.hardware
             self._window.append((node._last_quats.copy(), None if node._base_quat is None else node._base_quat.copy(),
@@ -442,7 +474,7 @@ class ArmModelTracker:
         self.running = False
         goal.q, goal.tip = self._goal_before
         self._restore_stiffness(node)
-        settled = sum(1 for step in self._samples if STEPS[step][1] == 0.0)
+        settled = sum(1 for step in self._samples if STEPS[step][1] == 0.0)  # (swings take no sample)
         if settled < MIN_POSTURES:
             text = (f"the arm settled in {settled} of {len(POSTURES)} postures (fewer than "
                     f"{MIN_POSTURES}): nothing fitted")
@@ -450,6 +482,44 @@ class ArmModelTracker:
             self.reporter.event("warning", "calibrate_failed", text, now_s=now_s)
             return
         self._finish(now_s, node)
+
+    def _swing_step(self, now_s: float, elapsed: float, node) -> bool:
+        """A compass swing (True once it is over): ask for the vehicle's turn once the arm has held its posture
+        ``SWING_SETTLE_S``, record every reading until the base IMU's heading has gone ``SWING_TURN_DEG`` round,
+        or give up after ``SWING_MAX_S``. Without a base IMU there is nothing to turn against: skipped."""
+        if node._base_quat is None or node._last_quats is None:
+            if self._swing is None:
+                self.reporter.event("warning", "calibrate_swing_skipped", "no base IMU reading: no compass swing "
+                                    "(the heading errors are fitted from the postures)", now_s=now_s)
+                self._swing = []
+            if elapsed >= SWING_SETTLE_S:
+                self._swing = None
+                return True
+            return False
+        if elapsed < SWING_SETTLE_S:
+            return False
+        if self._swing is None:
+            self._swing, self._swing_heading, self._swing_turned = [], heading_of(tuple(node._base_quat)), 0.0
+            self.swing_wanted = self.motors_held = True
+            self.reporter.event("info", "calibrate_swing", "compass swing: turn the vehicle one full circle about the "
+                                f"vertical now, slowly (up to 15 deg/s), either way; the arm is held (within "
+                                f"{SWING_MAX_S:.0f} s)", now_s=now_s)
+        self._swing.append((node._last_quats.copy(), node._base_quat.copy()))
+        heading = heading_of(tuple(node._base_quat))
+        self._swing_turned += math.remainder(heading - self._swing_heading, math.tau)
+        self._swing_heading = heading
+        if abs(math.degrees(self._swing_turned)) >= SWING_TURN_DEG:
+            self._swings.append(self._swing)
+            self._swing, self.motors_held = None, False
+            return True
+        if elapsed >= SWING_SETTLE_S + SWING_MAX_S:
+            self.motors_held = False
+            self.reporter.event("warning", "calibrate_swing_skipped", "the vehicle turned "
+                                f"{abs(math.degrees(self._swing_turned)):.0f} deg in {SWING_MAX_S:.0f} s, not a full "
+                                "circle: no compass fit from this swing", now_s=now_s)
+            self._swing = None
+            return True
+        return False
 
     def _restore_stiffness(self, node) -> None:
         if self._stiffness_before is not None:
@@ -477,7 +547,7 @@ class ArmModelTracker:
             # The co-contraction step measures k_t; in the statics fit it would weigh the straight posture twice.
             postures = [sample for step, sample in self._samples.items() if STEPS[step][1] == 0.0]
             model, estimator, report = fit(node.geometry, node.estimator, postures, self.model, gravity0, tensions0,
-                                           cocontraction=pair)
+                                           cocontraction=pair, swings=self._swings)
         except (EstimationError, np.linalg.LinAlgError, ValueError) as exc:
             self.result = {"failed": f"calibration fit failed: {exc}"}
             self.reporter.event("warning", "calibrate_failed", self.result["failed"], now_s=now_s)

@@ -189,7 +189,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         found: list[Event] = []
 
         def on_event(sample) -> None:
+            before = len(found)
             _collect_event(sample, found)
+            for ev in found[before:]:  # at once: the compass swing's request is for the operator, now
+                print(f"[{ev.level}] {ev.code}: {ev.text}", flush=True)
             if found and found[-1].code in ("calibrated", "calibrate_refused", "calibrate_aborted", "calibrate_failed"):
                 done.set()
 
@@ -197,8 +200,6 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         pub.send(keys.cmd_mode(args.arm_id), ModeCommand(mode="calibrate", reason=args.reason or ""))
         done.wait(args.wait)
         handle.close()
-        for ev in found:
-            print(f"[{ev.level}] {ev.code}: {ev.text}")
         return 0 if any(ev.code == "calibrated" for ev in found) else 1
     finally:
         transport.close()
@@ -325,7 +326,7 @@ def add_parsers(sub) -> None:
     p = operator_parser("calibrate", "drive the calibration postures (arm ACTIVE), fit the nominal model, save it "
                         "beside the zero")
     p.add_argument("--reason")
-    p.add_argument("--wait", type=float, default=240.0, help="seconds to wait for the fit (default 240)")
+    p.add_argument("--wait", type=float, default=420.0, help="seconds to wait for the fit (default 420)")
     p.set_defaults(func=cmd_calibrate)
 
     p = operator_parser("goto", "send a set-point: --deg PHI1 THETA1 PHI2 THETA2 ... or --xyz X Y Z (metres)")

@@ -86,6 +86,19 @@ def _about_z(angle_rad: float) -> tuple[float, float, float, float]:
     return (math.cos(half), 0.0, 0.0, math.sin(half))
 
 
+def heading_of(q: tuple) -> float:
+    """The heading (rad) of a sensor's x axis, from its sensor-to-world quaternion ``(w, x, y, z)``."""
+    w, x, y, z = q
+    return math.atan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
+
+
+def heading_corrected(q: tuple, a: float, b: float) -> tuple:
+    """``q`` with a heading error ``a sin h + b cos h`` (rad, ``h`` its heading) taken out: turned back about
+    the world's vertical."""
+    h = heading_of(q)
+    return _mul(_about_z(-(a * math.sin(h) + b * math.cos(h))), q)
+
+
 def _kappa_of_relative(rel: tuple, index: int) -> tuple[float, float]:
     """Curvature vector of one relative rotation (unit quaternion) as derived in the module docstring."""
     w, x, y, z = rel
@@ -135,11 +148,15 @@ class Estimator:
             self._base = self._validated([base_quat_wxyz], names=["base orientation"])[0]
         self._mounting = [(1.0, 0.0, 0.0, 0.0)] * self._n
         self._base_mounting: tuple | None = None
+        self._base_raw: tuple | None = None
         self._zeroed = False
         self._zero_tips: list | None = None
         self.heading_error = np.zeros((self._n, 2))
         """Per tip IMU ``(a, b)`` (rad): its heading reads ``a sin h + b cos h`` too far, ``h`` the sensor's
         heading (a one-cycle compass error, fitted by ``topside calibrate``); taken out of every reading."""
+        self.base_heading_error = np.zeros(2)
+        """The base IMU's ``(a, b)``, the same way (its heading moves only as the vehicle turns or the fused heading
+        drifts, and then its error moves every estimate; fitted by ``topside calibrate``'s compass swing)."""
         self.k_zero = np.zeros((self._n, 2))
         """The configuration the arm was taken to be in when zeroed (curvature vectors, (n, 2))."""
         if mount_yaw_rad is None:
@@ -182,6 +199,8 @@ class Estimator:
         return {"base_wxyz": list(self._base), "mounting_wxyz": [list(m) for m in self._mounting],
                 "base_mounting_wxyz": None if self._base_mounting is None else list(self._base_mounting),
                 "k_zero": self.k_zero.tolist(), "heading_error_rad": self.heading_error.tolist(),
+                "base_heading_error_rad": self.base_heading_error.tolist(),
+                "base_zero_wxyz": None if self._base_raw is None else list(self._base_raw),
                 "heading_offset_rad": self.heading_offset_rad,
                 "mount_yaw_rad": None if self._mount_yaw is None else self._mount_yaw.tolist(),
                 "heading_offset_max_rad": self._heading_offset_max,
@@ -201,6 +220,11 @@ class Estimator:
         self.k_zero = np.asarray(calibration.get("k_zero", self.k_zero), dtype=float).reshape(self._n, 2)
         self.heading_error = np.asarray(calibration.get("heading_error_rad", self.heading_error),
                                         dtype=float).reshape(self._n, 2)
+        self.base_heading_error = np.asarray(calibration.get("base_heading_error_rad", (0.0, 0.0)),
+                                             dtype=float).reshape(2)
+        raw = calibration.get("base_zero_wxyz")
+        self._base_raw = (None if base_mounting is None else _mul(base, base_mounting)) if raw is None else \
+            self._validated([raw], names=["calibration base_zero_wxyz"])[0]
         self._set_heading_offset(calibration.get("heading_offset_rad", 0.0))
         yaw = calibration.get("mount_yaw_rad")
         self._mount_yaw = None if yaw is None else np.asarray(yaw, dtype=float).reshape(self._n)
@@ -250,7 +274,7 @@ class Estimator:
         if self._base_mounting is None:
             raise EstimationError("base_imu_wxyz given but the estimator was zeroed without a base IMU")
         (measured,) = self._validated([base_imu_wxyz], names=["base IMU"])
-        return _mul_conj(measured, self._base_mounting)
+        return _mul_conj(self._base_corrected(measured), self._base_mounting)
 
     def zero(self, quats: Any, base_imu_wxyz: Any = None, k_at_zero: Any = None) -> None:
         """Record each IMU's mounting rotation ``M_k = (R_wb R_0k(k_at_zero))^T R_meas_k``: with the arm
@@ -268,9 +292,10 @@ class Estimator:
         measured = self._corrected(self._validated(quats))
         if base_imu_wxyz is not None:
             (base_meas,) = self._validated([base_imu_wxyz], names=["base IMU"])
-            self._base_mounting = _conj_mul(self._base, base_meas)
+            self._base_raw = base_meas
+            self._base_mounting = _conj_mul(self._base, self._base_corrected(base_meas))
         else:
-            self._base_mounting = None
+            self._base_mounting = self._base_raw = None
         k0 = np.zeros((self._n, 2)) if k_at_zero is None else np.asarray(k_at_zero, dtype=float).reshape(self._n, 2)
         poses = self._geometry.frames_kappa(k0)
         frames = [_mul(self._base, tuple(rotation_to_quaternion(poses[i + 1, :3, :3]).tolist()))
@@ -320,17 +345,17 @@ class Estimator:
         """The readings with each IMU's heading error taken out (:attr:`heading_error`)."""
         if not self.heading_error.any():
             return measured
-        out = []
-        for (w, x, y, z), (a, b) in zip(measured, self.heading_error.tolist(), strict=True):
-            heading = math.atan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
-            out.append(_mul(_about_z(-(a * math.sin(heading) + b * math.cos(heading))), (w, x, y, z)))
-        return out
+        return [heading_corrected(q, a, b) for q, (a, b) in zip(measured, self.heading_error.tolist(), strict=True)]
+
+    def _base_corrected(self, measured: tuple) -> tuple:
+        a, b = self.base_heading_error.tolist()
+        return measured if a == 0.0 and b == 0.0 else heading_corrected(measured, a, b)
 
     def rezero(self, k_at_zero: Any) -> None:
         """Take the zero's readings again as taken at ``k_at_zero`` (a calibration's fitted sag)."""
         if self._zero_tips is None:
             raise EstimationError("no zero readings kept: zero the arm again")
-        base_meas = None if self._base_mounting is None else _mul(self._base, self._base_mounting)
+        base_meas = None if self._base_mounting is None else self._base_raw
         self.zero(self._zero_tips, base_imu_wxyz=base_meas, k_at_zero=k_at_zero)
 
     def gravity_in_base(self, base_imu_wxyz: Any = None) -> np.ndarray:

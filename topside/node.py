@@ -82,6 +82,7 @@ class TopsideNode:
         self._last_quats: np.ndarray | None = None
         self._base_quat: np.ndarray | None = None
         self._last_control_s: float | None = None
+        self._held_for_swing = False
         self._control_faults = 0
         self._handles = []
         self._started = False
@@ -273,7 +274,13 @@ class TopsideNode:
             self.controller.set_gravity(self.estimator.gravity_in_base(self._base_quat))
         if ahead:
             self.controller.set_tip_load(self._observe_load(now_s, dt))
-        self._command(now_s, dt)
+        if self.commands.model.motors_held:  # a compass swing: the arm is held by its servos, not by the loop
+            self._held_for_swing = True
+        else:
+            if self._held_for_swing:  # control takes over where the servos held the arm
+                self._held_for_swing = False
+                self.controller.resume(self.q.copy(), self.hardware.l_cmd.copy())
+            self._command(now_s, dt)
         if not ahead:
             self._observe_load(now_s, dt)
 

@@ -13,8 +13,10 @@ from topside.config import TopsideConfig
 
 READY_TIMEOUT_S = 10.0
 """Virtual seconds allowed for zeroing and reaching ACTIVE."""
-CALIBRATE_TIMEOUT_S = 240.0
-"""Virtual seconds allowed for ``topside calibrate``'s postures."""
+CALIBRATE_TIMEOUT_S = 480.0
+"""Virtual seconds allowed for ``topside calibrate``'s postures and compass swings."""
+SWING_RATE_DEG_S = 12.0
+"""How fast the twin's vehicle turns when ``topside calibrate`` asks for a compass swing."""
 
 
 class LockstepDriver:
@@ -45,8 +47,11 @@ class LockstepDriver:
             model, waited = self.system.topside.commands.model, 0.0
             self.system.run_for(0.5)
             while model.running and waited < CALIBRATE_TIMEOUT_S:
-                self.system.run_for(1.0)
-                waited += 1.0
+                if model.swing_wanted:  # the operator turns the vehicle a full circle
+                    model.swing_wanted = False
+                    self.system.sim_command("vehicle_yaw", turn_deg=360.0, rate_deg_s=SWING_RATE_DEG_S)
+                self.system.run_for(0.5)
+                waited += 0.5
             self.calibration = model.result or {"failed": f"no fit within {waited:.0f} s"}
             if "failed" in self.calibration:  # as on the arm: the operator goes on with the nominal model
                 logging.getLogger(__name__).warning("topside calibrate: %s", self.calibration["failed"])

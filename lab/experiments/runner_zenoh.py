@@ -53,6 +53,8 @@ READY_TIMEOUT_S = 40.0
 """Wall-clock seconds allowed for the processes to start, zero the arm and reach ACTIVE."""
 CALIBRATE_TIMEOUT_S = 300.0
 """Wall-clock seconds allowed for ``topside calibrate``'s postures (real time on this driver)."""
+SWING_RATE_DEG_S = 12.0
+"""How fast the twin's vehicle turns when ``topside calibrate`` asks for a compass swing."""
 CALIBRATE_DONE = ("calibrated", "calibrate_refused", "calibrate_aborted", "calibrate_failed")
 """The events that end a calibration: the fit, or why there is none."""
 STOP_TIMEOUT_S = 5.0
@@ -175,9 +177,17 @@ class ZenohDriver:
         """``topside calibrate`` on the twin, as an operator would, before the windows (not counted in them)."""
         self.publisher.send(keys.cmd_mode(ARM_ID), ModeCommand(mode="calibrate", reason="experiment --calibrate"))
 
+        answered = 0
+
         def ended():
+            nonlocal answered
             with self._lock:
-                return next((e for e in self._events if e.code in CALIBRATE_DONE), None)
+                swings = sum(1 for e in self._events if e.code == "calibrate_swing")
+                done = next((e for e in self._events if e.code in CALIBRATE_DONE), None)
+            while answered < swings:  # the operator turns the vehicle a full circle
+                answered += 1
+                self.sim_command("vehicle_yaw", turn_deg=360.0, rate_deg_s=SWING_RATE_DEG_S)
+            return done
 
         self._wait(ended, CALIBRATE_TIMEOUT_S, "topside calibrate to end")
         event = ended()

@@ -274,13 +274,11 @@ class TopsideNode:
             self.controller.set_gravity(self.estimator.gravity_in_base(self._base_quat))
         if ahead:
             self.controller.set_tip_load(self._observe_load(now_s, dt))
-        if self.commands.model.motors_held:  # a compass swing: the arm is held by its servos, not by the loop
-            self._held_for_swing = True
-        else:
-            if self._held_for_swing:  # control takes over where the servos held the arm
-                self._held_for_swing = False
-                self.controller.resume(self.q.copy(), self.hardware.l_cmd.copy())
-            self._command(now_s, dt)
+        held = self.commands.model.motors_held  # a compass swing: the servos hold the arm, not the loop
+        if self._held_for_swing and not held:  # control takes over where the servos held it
+            self.controller.resume(self.q.copy(), self.hardware.l_cmd.copy())
+        self._held_for_swing = held
+        self._command(now_s, dt, held=held)
         if not ahead:
             self._observe_load(now_s, dt)
 
@@ -288,10 +286,11 @@ class TopsideNode:
         return self.load.update(now_s, self.q, self.hardware.tensions, self.estimator, self._base_quat, dt,
                                 goal_q=self.commands.goal.q)
 
-    def _command(self, now_s: float, dt: float) -> None:
-        """The law's command, through the tension supervision, to the servos (unless a limit holds the arm)."""
+    def _command(self, now_s: float, dt: float, held: bool = False) -> None:
+        """The law's command, through the tension supervision, to the servos (unless a limit holds the arm).
+        ``held``: the law is not run and the servos are sent where they are, the supervision still watching."""
         hw, goal = self.hardware, self.commands.goal
-        proposed = self.controller.update(self.q.copy(), goal.q, hw.l_cmd, hw.tensions, dt)
+        proposed = hw.l_cmd.copy() if held else self.controller.update(self.q.copy(), goal.q, hw.l_cmd, hw.tensions, dt)
         if not np.all(np.isfinite(proposed)):
             self._control_fault(proposed, now_s)
             return

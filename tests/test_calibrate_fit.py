@@ -184,3 +184,24 @@ def test_topside_calibrate_on_the_bead_twin_finds_its_tendon_stiffness_and_compa
         # In force at once, and the arm's pretension is back where the operator had it.
         assert node.config.model.tendon_stiffness_N_per_m == k_t
         np.testing.assert_array_equal(node.controller.extra_pretension_N, np.zeros(3))
+
+
+def test_with_the_compass_swing_off_calibration_fits_the_headings_from_the_postures_and_says_so(monkeypatch):
+    from conftest import pcc_plant
+
+    from lab.experiments.runner_lockstep import LockstepDriver
+    from topside.config import TopsideConfig
+    from topside.events import Reporter
+
+    said = []
+    publish = Reporter.event
+    monkeypatch.setattr(Reporter, "event", lambda self, level, code, text, **kw: (
+        said.append((code, text)), publish(self, level, code, text, **kw))[-1])
+    config = TopsideConfig().replace(safety={"compass_swing": False})
+    with LockstepDriver("improved", pcc_plant(), config, calibrate=True) as driver:
+        report = driver.calibration
+        assert "failed" not in report, report
+        assert report["compass"] is None
+    skipped = [text for code, text in said if code == "calibrate_swing_skipped"]
+    assert len(skipped) == 2 and all(t.startswith("safety.compass_swing is off") for t in skipped)
+    assert not any(code == "calibrate_swing" for code, _ in said)

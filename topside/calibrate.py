@@ -487,10 +487,12 @@ class ArmModelTracker:
         """A compass swing (True once it is over): ask for the vehicle's turn once the arm has held its posture
         ``SWING_SETTLE_S``, record every reading until the base IMU's heading has gone ``SWING_TURN_DEG`` round,
         or give up after ``SWING_MAX_S``. Without a base IMU there is nothing to turn against: skipped."""
-        if node._base_quat is None or node._last_quats is None:
+        if node._base_quat is None or node._last_quats is None or not node.config.safety.compass_swing:
             if self._swing is None:
-                self.reporter.event("warning", "calibrate_swing_skipped", "no base IMU reading: no compass swing "
-                                    "(the heading errors are fitted from the postures)", now_s=now_s)
+                why = ("safety.compass_swing is off" if not node.config.safety.compass_swing else
+                       "no base IMU reading")
+                self.reporter.event("warning", "calibrate_swing_skipped", f"{why}: no compass swing (the heading "
+                                    "errors are fitted from the postures)", now_s=now_s)
                 self._swing = []
             if elapsed >= SWING_SETTLE_S:
                 self._swing = None

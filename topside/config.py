@@ -207,6 +207,9 @@ class SafetyConfig:
     calibration file already written, take that instead of zeroing, and run."""
     calibration_file: str = ""
     """Where a zero is saved and, on start, taken back from (see topside/calibration.py); empty: nowhere."""
+    compass_swing: bool = True
+    """``topside calibrate`` asks for two compass swings (the vehicle turned a full circle, topside/compass.py).
+    false: a vehicle that cannot turn; the IMUs' heading errors are then fitted from the postures alone."""
 
 
 @dataclass(frozen=True)

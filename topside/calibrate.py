@@ -110,6 +110,11 @@ COCONTRACTION_MIN_M = 2e-4
 """A step whose tendons' stretch changed by less than this (RMS, m) measures no stiffness (the fit's is kept)."""
 TENDON_CHECK_FACTOR = 1.5
 """A tendon whose step stiffness is this many times off the others' median is reported (``calibrate_tendon``)."""
+CALIBRATE_DONE = ("calibrated", "calibrate_refused", "calibrate_aborted", "calibrate_failed")
+"""The event codes that end a ``calibrate`` request: the fit, or why there is none."""
+SWING_RATE_DEG_S = 12.0
+"""How fast the vehicle is asked to turn in a compass swing (the request says at most 15 deg/s; the twin's
+harness turns it at this rate)."""
 SWING_AFTER = (0, 5)
 """The postures (indices into :data:`POSTURES`) held again for a compass swing, straight and bent: their tip
 headings sit differently against the base's, which separates the base IMU's error from the tips'."""
@@ -260,6 +265,16 @@ def _tendon_fit(geometry: ArmGeometry, ks: list[np.ndarray], k_zero: np.ndarray,
     return best
 
 
+def _step_changes(geometry: ArmGeometry, k_before: np.ndarray, k_after: np.ndarray, before: Sample, after: Sample,
+                  taut_N: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A pretension step's stretch change ``A (k_after - k_before) - d l_cmd``, tension change, and which tendons
+    were taut (above ``taut_N``) in both samples."""
+    a = geometry.tendon_jacobian_kappa()
+    d_stretch = a @ (np.asarray(k_after) - np.asarray(k_before)).reshape(-1) - (after.l_cmd_m - before.l_cmd_m)
+    taut = (before.tensions_N > taut_N) & (after.tensions_N > taut_N)
+    return d_stretch, after.tensions_N - before.tensions_N, taut
+
+
 def cocontraction_stiffness(geometry: ArmGeometry, k_before: np.ndarray, k_after: np.ndarray, before: Sample,
                             after: Sample, taut_N: float = 1.0) -> float | None:
     """The tendon stiffness (N/m) from two samples at one posture, the pretension raised between them:
@@ -269,10 +284,7 @@ def cocontraction_stiffness(geometry: ArmGeometry, k_before: np.ndarray, k_after
     barely changed (below ``COCONTRACTION_MIN_M`` RMS) or the fit is not positive.
 
     Example: every tendon 3 N -> 8 N as the drives reel in 1 mm, the arm still: 5000 N/m."""
-    a = geometry.tendon_jacobian_kappa()
-    d_stretch = a @ (np.asarray(k_after) - np.asarray(k_before)).reshape(-1) - (after.l_cmd_m - before.l_cmd_m)
-    d_tau = after.tensions_N - before.tensions_N
-    taut = (before.tensions_N > taut_N) & (after.tensions_N > taut_N)
+    d_stretch, d_tau, taut = _step_changes(geometry, k_before, k_after, before, after, taut_N)
     if not np.any(taut) or float(np.sqrt(np.mean(d_stretch[taut] ** 2))) < COCONTRACTION_MIN_M:
         return None
     k_t = float(d_tau[taut] @ d_stretch[taut] / (d_stretch[taut] @ d_stretch[taut]))
@@ -284,10 +296,8 @@ def cocontraction_each(geometry: ArmGeometry, k_before: np.ndarray, k_after: np.
     """Each tendon's stiffness (N/m) from the same step, ``d tau_j / d s_j``; NaN for a tendon slack in either
     sample or whose stretch moved by less than ``COCONTRACTION_MIN_M`` (a health check: a tendon far from the
     others is frayed, slipping at its anchor or routed wrong)."""
-    a = geometry.tendon_jacobian_kappa()
-    d_stretch = a @ (np.asarray(k_after) - np.asarray(k_before)).reshape(-1) - (after.l_cmd_m - before.l_cmd_m)
-    d_tau = after.tensions_N - before.tensions_N
-    ok = (before.tensions_N > taut_N) & (after.tensions_N > taut_N) & (np.abs(d_stretch) >= COCONTRACTION_MIN_M)
+    d_stretch, d_tau, taut = _step_changes(geometry, k_before, k_after, before, after, taut_N)
+    ok = taut & (np.abs(d_stretch) >= COCONTRACTION_MIN_M)
     return np.where(ok, d_tau / np.where(ok, d_stretch, 1.0), np.nan)
 
 
@@ -474,7 +484,7 @@ class ArmModelTracker:
         self.running = False
         goal.q, goal.tip = self._goal_before
         self._restore_stiffness(node)
-        settled = sum(1 for step in self._samples if STEPS[step][1] == 0.0)  # (swings take no sample)
+        settled = len(self._posture_samples())
         if settled < MIN_POSTURES:
             text = (f"the arm settled in {settled} of {len(POSTURES)} postures (fewer than "
                     f"{MIN_POSTURES}): nothing fitted")
@@ -523,6 +533,11 @@ class ArmModelTracker:
             return True
         return False
 
+    def _posture_samples(self) -> list[Sample]:
+        """The postures' samples, in order, without the co-contraction step's (it measures ``k_t``; in the statics
+        fit it would weigh the straight posture twice). Swings take no sample."""
+        return [sample for step, sample in self._samples.items() if STEPS[step][1] == 0.0]
+
     def _restore_stiffness(self, node) -> None:
         if self._stiffness_before is not None:
             node.controller.set_stiffness(self._stiffness_before)
@@ -546,9 +561,8 @@ class ArmModelTracker:
         try:
             pair = (tuple(self._samples[step] for step in COCONTRACTION_PAIR)
                     if all(step in self._samples for step in COCONTRACTION_PAIR) else None)
-            # The co-contraction step measures k_t; in the statics fit it would weigh the straight posture twice.
-            postures = [sample for step, sample in self._samples.items() if STEPS[step][1] == 0.0]
-            model, estimator, report = fit(node.geometry, node.estimator, postures, self.model, gravity0, tensions0,
+            model, estimator, report = fit(node.geometry, node.estimator, self._posture_samples(), self.model,
+                                           gravity0, tensions0,
                                            cocontraction=pair, swings=self._swings)
         except (EstimationError, np.linalg.LinAlgError, ValueError) as exc:
             self.result = {"failed": f"calibration fit failed: {exc}"}
@@ -610,5 +624,6 @@ class ArmModelTracker:
         return result
 
 
-__all__ = ["POSTURES", "STEPS", "ArmModelTracker", "Sample", "apply_saved_model", "cocontraction_each",
-           "cocontraction_stiffness", "config_with_model", "fit", "model_path", "odd_tendons"]
+__all__ = ["CALIBRATE_DONE", "POSTURES", "STEPS", "SWING_RATE_DEG_S", "ArmModelTracker", "Sample",
+           "apply_saved_model", "cocontraction_each", "cocontraction_stiffness", "config_with_model", "fit",
+           "model_path", "odd_tendons"]

@@ -180,6 +180,8 @@ def cmd_zero(args: argparse.Namespace) -> int:
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     """Ask the running topside to calibrate (ACTIVE arm: it drives the postures itself) and wait for the fit."""
+    from topside.calibrate import CALIBRATE_DONE
+
     transport, pub = _operator(args)
     try:
         if not _wait_for_subscriber(transport, args.arm_id, args.timeout):
@@ -193,7 +195,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             _collect_event(sample, found)
             for ev in found[before:]:  # at once: the compass swing's request is for the operator, now
                 print(f"[{ev.level}] {ev.code}: {ev.text}", flush=True)
-            if found and found[-1].code in ("calibrated", "calibrate_refused", "calibrate_aborted", "calibrate_failed"):
+            if found and found[-1].code in CALIBRATE_DONE:
                 done.set()
 
         handle = transport.subscribe(keys.event(args.arm_id), on_event)

@@ -46,10 +46,15 @@ def _conj(q: np.ndarray) -> np.ndarray:
     return q * np.array([1.0, -1.0, -1.0, -1.0])
 
 
+def _headings(q: np.ndarray) -> np.ndarray:
+    """The heading (rad) of each sensor's x axis, quaternions ``q`` (..., 4) (``estimation.heading_of``)."""
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.arctan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
+
+
 def corrected(q: np.ndarray, ab: np.ndarray) -> np.ndarray:
     """Quaternions ``q`` (..., 4) with the heading error ``ab`` (..., 2) taken out (``heading_corrected``)."""
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    h = np.arctan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
+    h = _headings(q)
     e = ab[..., 0] * np.sin(h) + ab[..., 1] * np.cos(h)
     turn = np.stack([np.cos(-0.5 * e), np.zeros_like(e), np.zeros_like(e), np.sin(-0.5 * e)], axis=-1)
     return _qmul(turn, q)
@@ -77,8 +82,7 @@ def _scatter(tips: np.ndarray, base: np.ndarray, theta: np.ndarray) -> np.ndarra
 def heading_spread_deg(swing) -> float:
     """How far the base IMU's heading went round over a swing (deg, unwrapped)."""
     _, base = _swing_arrays(swing)
-    w, x, y, z = base.T
-    h = np.unwrap(np.arctan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z)))
+    h = np.unwrap(_headings(base))
     return float(np.degrees(h.max() - h.min()))
 
 

@@ -9,14 +9,13 @@ import numpy as np
 from lab.experiments.schedule import ExperimentError, Recording
 from lab.harness import LockstepSystem
 from sim.plant import Plant
+from topside.calibrate import SWING_RATE_DEG_S
 from topside.config import TopsideConfig
 
 READY_TIMEOUT_S = 10.0
 """Virtual seconds allowed for zeroing and reaching ACTIVE."""
 CALIBRATE_TIMEOUT_S = 480.0
 """Virtual seconds allowed for ``topside calibrate``'s postures and compass swings."""
-SWING_RATE_DEG_S = 12.0
-"""How fast the twin's vehicle turns when ``topside calibrate`` asks for a compass swing."""
 
 
 class LockstepDriver:

@@ -46,6 +46,7 @@ from protocol import (
 )
 from protocol.transport import Publisher
 from sim.plant import Plant, dump_default_toml, toml_value
+from topside.calibrate import CALIBRATE_DONE, SWING_RATE_DEG_S
 
 log = logging.getLogger(__name__)
 
@@ -53,10 +54,6 @@ READY_TIMEOUT_S = 40.0
 """Wall-clock seconds allowed for the processes to start, zero the arm and reach ACTIVE."""
 CALIBRATE_TIMEOUT_S = 300.0
 """Wall-clock seconds allowed for ``topside calibrate``'s postures (real time on this driver)."""
-SWING_RATE_DEG_S = 12.0
-"""How fast the twin's vehicle turns when ``topside calibrate`` asks for a compass swing."""
-CALIBRATE_DONE = ("calibrated", "calibrate_refused", "calibrate_aborted", "calibrate_failed")
-"""The events that end a calibration: the fit, or why there is none."""
 STOP_TIMEOUT_S = 5.0
 ARM_ID = "arm0"
 

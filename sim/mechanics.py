@@ -277,6 +277,14 @@ class ArmMechanics:
         self.set_tip_payload(m.tip_payload_kg)
 
     # -- loads ----------------------------------------------------------------------------------------
+    def set_gravity_dir(self, gravity_dir_base) -> None:
+        """Gravity along the unit ``gravity_dir_base`` (base frame) from now on: the vehicle tilted."""
+        self.gravity_dir = np.asarray(gravity_dir_base, dtype=float).copy()
+        self._pt_force = self._pt_weight[:, :, None] * self.gravity_dir
+        self._pt_force[-1, -1] = self._payload_N * self.gravity_dir
+        self._gravity_tuple = tuple(self.gravity_dir.tolist())
+        self._ext_version += 1
+
     def set_tip_payload(self, mass_kg: float) -> None:
         """Hang ``mass_kg`` (of payload_density_kg_m3) at the tip; its weight minus buoyancy acts along g."""
         if not math.isfinite(mass_kg) or mass_kg < 0.0:

@@ -10,6 +10,7 @@ BNO055, sensor order = segment order), ``load_cells`` a ``SimLoadCells`` (volts 
     loadcell_disconnect {channel}     loadcell_reconnect {channel}    (a disconnected channel reads 0.0 V)
     tendon_break {tendon}             tendon_repair {tendon}          reset_disturbances {}
     vehicle_yaw {turn_deg, rate_deg_s} (the vehicle turns about the vertical from now: every IMU's heading)
+    vehicle_tilt {gx, gy, gz, duration_s} (the vehicle tilts until gravity runs along g in the base frame)
 
 Commands arrive on the transport's thread; they are queued and applied at the start of the next tick.
 Anything malformed is logged and ignored. IMU faults belong to the subsea node's own emulators.
@@ -177,6 +178,9 @@ class TwinNode:
     def _vehicle_yaw(self, params) -> None:
         self.twin.yaw_vehicle(float(params["turn_deg"]), float(params["rate_deg_s"]))
 
+    def _vehicle_tilt(self, params) -> None:
+        self.twin.tilt_vehicle([float(params[name]) for name in ("gx", "gy", "gz")], float(params["duration_s"]))
+
     def _servo_crc(self, params) -> None:
         self._servo(params).corrupt_next_status(_index(params, "count", 0, 1_000_000))
 
@@ -235,4 +239,5 @@ _ACTIONS = {
     "tendon_repair": TwinNode._tendon_repair,
     "reset_disturbances": TwinNode._reset_disturbances,
     "vehicle_yaw": TwinNode._vehicle_yaw,
+    "vehicle_tilt": TwinNode._vehicle_tilt,
 }

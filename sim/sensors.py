@@ -50,6 +50,7 @@ class ImuModel:
         self.rng = rng
         self.noise_rad = math.radians(imu.noise_deg)
         self.drift_rad_s = math.radians(imu.heading_drift_deg_per_min) / 60.0
+        self._base_heading_deg = imu.base_heading_deg
         self.base_to_world = _base_to_world(np.asarray(plant.mechanics.gravity_dir_base), imu.base_heading_deg)
         self.mount = np.array([rotation_from_rpy_deg(*rpy) for rpy in imu.mount_rpy_deg])
         self._base_to_world = self.base_to_world.ravel().tolist()
@@ -63,6 +64,12 @@ class ImuModel:
         if self.base_imu:
             # The base IMU is a "tip" that never bends: identity rotation, its own mounting, listed last.
             self._mount.append(rotation_from_rpy_deg(*imu.base_mount_rpy_deg).ravel().tolist())
+
+    def set_gravity_dir(self, gravity_dir_base) -> None:
+        """The vehicle tilted so that gravity runs along the unit ``gravity_dir_base`` in the base frame: the base
+        frame's attitude in the world (its heading as before), and so every IMU's reading, turn with it."""
+        self.base_to_world = _base_to_world(np.asarray(gravity_dir_base, dtype=float), self._base_heading_deg)
+        self._base_to_world = self.base_to_world.ravel().tolist()
 
     def yaw_vehicle(self, turn_rad: float, rate_rad_s: float, now_s: float) -> None:
         """The vehicle (and the arm on it) turns by ``turn_rad`` about the world's vertical from ``now_s`` on, at

@@ -49,6 +49,9 @@ class Twin:
         self.load_cells = LoadCellModel(self.plant, self.rng)
         self.time_s = 0.0
         self._tension = np.zeros(self.geometry.n_tendons)
+        self.gravity_dir_base = _unit(self.plant.mechanics.gravity_dir_base, "gravity_dir_base")
+        """Gravity's direction in the base frame now (the plant's, until ``tilt_vehicle``)."""
+        self._tilt: tuple[np.ndarray, np.ndarray, float, float] | None = None
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Twin:
@@ -60,6 +63,8 @@ class Twin:
         """Advance servos and arm by ``dt_s`` seconds of virtual time."""
         if not dt_s > 0.0:
             raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
+        if self._tilt is not None:
+            self._tilt_step()
         self.servos.advance(dt_s, self._tension)
         free = self.mechanics.rest_length_m + self.servos.payout_m()
         self.mechanics.advance(dt_s, free, self.time_s)
@@ -120,6 +125,32 @@ class Twin:
             return mech.tip_rotations().reshape(-1, 9).tolist()
         return tip_rotations_scalar(mech.k.ravel().tolist(), mech._lengths_list)
 
+    def tilt_vehicle(self, gravity_dir_base, duration_s: float) -> None:
+        """The vehicle tilts, from now and over ``duration_s``, until gravity runs along ``gravity_dir_base`` in
+        the base frame (turned at a steady rate about the axis between the two directions): the arm's weight and
+        buoyancy turn with it, and every IMU's reading (the base frame's attitude in the world; its heading stays).
+        The operator's way to zero a soft arm: with the vehicle level, gravity along the arm, which then hangs
+        straight, and pitched for the work afterwards. Example: ``tilt_vehicle((sin 37, 0, -cos 37), 20)``."""
+        target = _unit(gravity_dir_base, "gravity_dir_base")
+        if not (math.isfinite(duration_s) and duration_s >= 0.0):
+            raise ValueError(f"a vehicle tilt needs a duration >= 0 s, got {duration_s!r}")
+        self._tilt = (self.gravity_dir_base.copy(), target, self.time_s, float(duration_s))
+        self._tilt_step()
+
+    def _tilt_step(self) -> None:
+        start, target, t0_s, duration_s = self._tilt
+        done = 1.0 if duration_s <= 0.0 else min(max((self.time_s - t0_s) / duration_s, 0.0), 1.0)
+        angle = math.acos(min(max(float(start @ target), -1.0), 1.0))
+        if angle < 1e-12 or done >= 1.0:
+            g = target
+        else:  # along the great circle from start to target
+            g = (math.sin((1.0 - done) * angle) * start + math.sin(done * angle) * target) / math.sin(angle)
+        self.gravity_dir_base = g / np.linalg.norm(g)
+        self.mechanics.set_gravity_dir(self.gravity_dir_base)
+        self.imu.set_gravity_dir(self.gravity_dir_base)
+        if done >= 1.0:
+            self._tilt = None
+
     def yaw_vehicle(self, turn_deg: float, rate_deg_s: float) -> None:
         """The vehicle turns by ``turn_deg`` about the vertical, from now, at ``rate_deg_s`` (the IMUs' headings
         with it; ``ImuModel.yaw_vehicle``)."""
@@ -165,3 +196,12 @@ class Twin:
         """Cut (``broken=False``: repair) tendon ``i * n_t + j``: it carries no tension while cut."""
         self.mechanics.break_tendon(tendon, broken)
         self._tension = self.mechanics.tensions_N()
+
+
+def _unit(v, name: str) -> np.ndarray:
+    """``v`` (3 finite values, not zero) as a unit vector; ValueError naming ``name`` otherwise."""
+    a = np.asarray(v, dtype=float).reshape(-1)
+    norm = float(np.linalg.norm(a)) if a.shape == (3,) and np.all(np.isfinite(a)) else 0.0
+    if norm < 1e-9:
+        raise ValueError(f"{name} must be 3 finite values, not all zero, got {v!r}")
+    return a / norm

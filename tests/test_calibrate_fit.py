@@ -205,3 +205,37 @@ def test_with_the_compass_swing_off_calibration_fits_the_headings_from_the_postu
     skipped = [text for code, text in said if code == "calibrate_swing_skipped"]
     assert len(skipped) == 2 and all(t.startswith("safety.compass_swing is off") for t in skipped)
     assert not any(code == "calibrate_swing" for code, _ in said)
+
+
+def test_a_zero_taken_with_the_vehicle_level_holds_when_it_pitches():
+    """`--zero-level` (lab/experiments/vehicle.py): a soft bead arm on a vehicle pitched 37 deg, its compass
+    undistorted. Zeroed there, uncalibrated, the sag-aware zero takes the nominal model's sag, and the
+    estimate is degrees off; zeroed with the vehicle level (gravity along the arm, which stands straight) and
+    then pitched, the estimate holds to the IMU noise."""
+    from lab.experiments.runner_lockstep import LockstepDriver
+    from sim.plant import Plant
+
+    plant = Plant.from_dict({
+        "model": "beads",
+        "mechanics": {"gravity_dir_base": [0.6018150232, 0.0, -0.7986355100], "segment_wet_weight_N": [0.525] * 3,
+                      "bending_stiffness_Nm_per_rad": [0.63, 0.42, 0.315]},
+        "beads": {"backbone_youngs_modulus_Pa": 52.5e9, "hinge_stiffness_Nm_per_rad": 2.8, "bead_mass_kg": 0.01097},
+        "imu": {"heading_distortion_deg": 0.0}})
+
+    def estimate_error_deg(zero_level: bool) -> tuple[np.ndarray, np.ndarray]:
+        with LockstepDriver("improved", plant, zero_level=zero_level) as driver:
+            system, node = driver.system, driver.system.topside
+            errors = []
+            for _ in range(50):  # 1 s: the IMU noise averaged
+                system.run_for(0.02)
+                errors.append(to_kappa(node.q) - to_kappa(np.asarray(system.twin.q)))
+            gravity_at_zero = np.asarray(node.zeroing.report["gravity_base"])
+            np.testing.assert_allclose(system.twin.gravity_dir_base, plant.mechanics.gravity_dir_base, atol=1e-9)
+            return np.degrees(np.linalg.norm(np.mean(errors, axis=0), axis=1)), gravity_at_zero
+
+    level, gravity_level = estimate_error_deg(True)
+    pitched, gravity_pitched = estimate_error_deg(False)
+    np.testing.assert_allclose(gravity_level, (0.0, 0.0, -1.0), atol=0.01)  # zeroed level
+    assert gravity_pitched[0] > 0.5  # zeroed pitched
+    assert np.all(level < 0.6), level
+    assert pitched.max() > 2.0, pitched  # (1.5 / 2.9 / 0.2 deg here)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from pcc.geometry import ArmGeometry, canonical, from_kappa, to_kappa
-from pcc.rotations import quaternion_multiply, rotation_to_quaternion
+from pcc.rotations import quaternion_conjugate, quaternion_multiply, rotation_to_quaternion
 from topside.estimation import EstimationError, Estimator
 
 PAPER = ArmGeometry.paper()
@@ -140,6 +140,21 @@ def _yaw(angle_rad):
     return np.array([math.cos(angle_rad / 2), 0.0, 0.0, math.sin(angle_rad / 2)])
 
 
+def _distorted(q, ab):
+    """The reading whose heading correction (error ``a sin h + b cos h``) is ``q``: ``heading_corrected``
+    inverted by fixed point."""
+    from topside.estimation import heading_corrected
+
+    q = np.asarray(q, dtype=float)
+    out = q
+    for _ in range(30):
+        w, x, y, z = out
+        h = math.atan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
+        out = quaternion_multiply(_yaw(ab[0] * math.sin(h) + ab[1] * math.cos(h)), q)
+    np.testing.assert_allclose(heading_corrected(tuple(out), *ab), q, atol=1e-12)
+    return out
+
+
 def _heading_scene(rng, tip_offset_rad, k_zero=None, yaw_errors_rad=(0.0, 0.0, 0.0)):
     """A tilted base with a base IMU; the tip IMUs mounted at 90 deg yaw (as drawn) with small roll/pitch
     errors, reading heading ``tip_offset_rad`` away from the base IMU. Returns (estimator inputs, readings)."""
@@ -211,21 +226,12 @@ def test_the_base_imus_heading_error_is_taken_out_as_the_vehicle_turns_and_saved
     # A base IMU reading 3 deg sin(h) too far (a compass error), the vehicle turned by 60 deg after the zero: the
     # vertical turn moves every heading, and so the base's error, which reads as a turn of the whole arm
     # against the base. With the error known the estimate stays exact; a restored zero keeps it.
-    from topside.estimation import heading_corrected
-
     rng = np.random.default_rng(17)
     base_world, base_imu, at_zero, tips = _heading_scene(rng, 0.0)
     ab = (math.radians(3.0), 0.0)
 
-    def distorted(q):  # the reading whose correction is q: heading_corrected inverted by fixed point
-        q = np.asarray(q, dtype=float)
-        out = q
-        for _ in range(30):
-            w, x, y, z = out
-            h = math.atan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
-            out = quaternion_multiply(_yaw(ab[0] * math.sin(h) + ab[1] * math.cos(h)), q)
-        np.testing.assert_allclose(heading_corrected(tuple(out), *ab), q, atol=1e-12)
-        return out
+    def distorted(q):
+        return _distorted(q, ab)
 
     turn = _yaw(math.radians(60.0))
     q = np.radians([[-90.0, 40.0], [30.0, 25.0], [150.0, 35.0]])
@@ -242,6 +248,37 @@ def test_the_base_imus_heading_error_is_taken_out_as_the_vehicle_turns_and_saved
     back.restore(est.calibration())
     np.testing.assert_allclose(back.estimate_kappa(turned_tips, base_imu_wxyz=turned_base), to_kappa(q), atol=1e-6)
     back.rezero(np.zeros((3, 2)))  # from the raw zero readings, corrected again
+    np.testing.assert_allclose(back.estimate_kappa(turned_tips, base_imu_wxyz=turned_base), to_kappa(q), atol=1e-6)
+
+
+def test_a_base_heading_error_found_after_the_zero_leaves_no_turn_in_the_bends_once_zeroed_again():
+    # As on the arm: the zero takes the base frame from the base IMU's reading less its drawn mounting, compass
+    # error and all (nothing is fitted yet); `topside calibrate` finds that error later and zeroes again from
+    # the same readings. The base frame must then move to the corrected reading: left where the first zero put
+    # it, it carries the error, and every bend reads turned by it (1.3 / 0.5 / 1.5 deg here, before the fix).
+    rng = np.random.default_rng(23)
+    base_world, base_imu, at_zero, tips = _heading_scene(rng, 0.0)
+    ab = (math.radians(2.3), math.radians(1.9))
+
+    def distorted(q):
+        return _distorted(q, ab)
+
+    mount = quaternion_multiply(quaternion_conjugate(base_world), base_imu)  # as drawn
+    read_at_zero = distorted(base_imu)
+    est = Estimator(PAPER, base_quat_wxyz=quaternion_multiply(read_at_zero, quaternion_conjugate(mount)))
+    est.zero(at_zero, base_imu_wxyz=read_at_zero)
+    est.base_heading_error = np.array(ab)
+    est.rezero(np.zeros((3, 2)))
+    q = np.radians([[-90.0, 40.0], [30.0, 25.0], [150.0, 35.0]])
+    for turn_deg in (0.0, 60.0):  # the vehicle where it was zeroed, and turned
+        turn = _yaw(math.radians(turn_deg))
+        turned_tips = quaternion_multiply(np.stack([turn] * 3), tips(q))
+        turned_base = distorted(quaternion_multiply(turn, base_imu))
+        np.testing.assert_allclose(est.estimate_kappa(turned_tips, base_imu_wxyz=turned_base), to_kappa(q),
+                                   atol=1e-6)
+    back = Estimator(PAPER)  # and so does the zero saved and taken back
+    back.restore(est.calibration())
+    back.rezero(np.zeros((3, 2)))
     np.testing.assert_allclose(back.estimate_kappa(turned_tips, base_imu_wxyz=turned_base), to_kappa(q), atol=1e-6)
 
 

@@ -93,6 +93,16 @@ def test_vehicle_yaw_command_turns_the_imus_headings(rig):
     assert rig.twin.imu.vehicle_yaw_rad(rig.twin.time_s) == pytest.approx(math.radians(30.0))
 
 
+def test_vehicle_tilt_command_tilts_the_gravity_and_a_malformed_one_changes_nothing(rig):
+    rig.run(0.1)
+    rig.command("vehicle_tilt", gx=0.0, gy=0.0, gz=0.0, duration_s=1.0)  # no direction: logged, ignored
+    rig.run(0.1)
+    np.testing.assert_allclose(rig.twin.gravity_dir_base, (0.0, 0.0, -1.0))
+    rig.command("vehicle_tilt", gx=0.5, gy=0.0, gz=-0.8660254, duration_s=0.2)
+    rig.run(0.5)
+    np.testing.assert_allclose(rig.twin.gravity_dir_base, (0.5, 0.0, -0.8660254), atol=1e-6)
+
+
 def test_servo_fault_commands_reach_the_emulators(rig):
     rig.command("servo_crc", id=3, count=2)
     rig.command("servo_no_answer", id=4, on=1)

@@ -301,3 +301,52 @@ def test_a_vehicle_yaw_turns_every_imu_heading_and_leaves_the_arm_alone():
     np.testing.assert_allclose(np.remainder(heading_deg(d1) - heading_deg(d0), 360.0), expected, atol=1e-6)
     with pytest.raises(ValueError, match="rate > 0"):
         twin.imu.yaw_vehicle(1.0, 0.0, 0.0)
+
+
+def test_a_vehicle_tilt_turns_the_arms_weight_and_the_imus_with_it():
+    # Gravity 37 deg off the base axis (a pitched vehicle), reached by tilting a level twin over 1 s: the
+    # frictionless PCC arm settles where a twin started pitched does, and every IMU reads the pitched attitude.
+    pitched = (math.sin(math.radians(37.0)), 0.0, -math.cos(math.radians(37.0)))
+    plant = dict(friction_moment_Nm=[0.0] * 3, friction_axial_coeff=0.0, segment_wet_weight_N=[0.5] * 3)
+    level = Twin(pcc_plant({"mechanics": {**plant, "gravity_dir_base": [0.0, 0.0, -1.0]},
+                            "imu": {"noise_deg": 0.0, "heading_drift_deg_per_min": 0.0}}))
+    started = Twin(pcc_plant({"mechanics": {**plant, "gravity_dir_base": list(pitched)},
+                              "imu": {"noise_deg": 0.0, "heading_drift_deg_per_min": 0.0}}))
+    _settle(level, 2.0)
+    np.testing.assert_allclose(level.k, 0.0, atol=1e-9)  # gravity along the arm bends nothing
+    level.tilt_vehicle(pitched, 1.0)
+    _settle(level, 0.5)
+    halfway = level.gravity_dir_base.copy()
+    _settle(level, 15.0)
+    _settle(started, 15.0)
+    assert math.degrees(math.acos(-halfway[2])) == pytest.approx(0.49 * 37.0, abs=0.5)  # along the way
+    np.testing.assert_allclose(level.gravity_dir_base, pitched, atol=1e-12)
+    assert np.degrees(np.abs(started.k).max()) > 3.0  # it sags
+    np.testing.assert_allclose(level.k, started.k, atol=1e-4)
+    tips = level.frames()[1:, :3, :3]
+    np.testing.assert_allclose(level.imu.true_orientations(tips, 0.0), started.imu.true_orientations(tips, 0.0),
+                               atol=1e-9)
+
+
+def test_a_tilted_bead_arm_sags_as_one_built_tilted_within_its_friction():
+    pitched = (0.6018150232, 0.0, -0.7986355100)
+    plant = Plant.from_dict({"model": "beads", "mechanics": {"gravity_dir_base": [0.0, 0.0, -1.0]}})
+    level = Twin(plant)
+    started = Twin(Plant.from_dict({"model": "beads", "mechanics": {"gravity_dir_base": list(pitched)}}))
+    level.tilt_vehicle(pitched, 5.0)
+    _settle(level, 20.0)
+    sag = np.degrees(np.linalg.norm(started.k, axis=1))
+    assert sag[0] > 3.0  # the frictionless statics it starts in
+    # Friction holds the tilted one within its band of that (up to about 1 deg on segment 1 here).
+    np.testing.assert_allclose(np.degrees(np.linalg.norm(level.k, axis=1)), sag, atol=1.5)
+
+
+def test_a_vehicle_tilt_refuses_what_is_no_direction_or_no_duration():
+    twin = Twin(pcc_plant())
+    with pytest.raises(ValueError, match="gravity_dir_base"):
+        twin.tilt_vehicle((0.0, 0.0, 0.0), 1.0)
+    with pytest.raises(ValueError, match="gravity_dir_base"):
+        twin.tilt_vehicle((0.0, float("nan"), -1.0), 1.0)
+    with pytest.raises(ValueError, match="duration"):
+        twin.tilt_vehicle((0.0, 0.0, -1.0), -1.0)
+    np.testing.assert_allclose(twin.gravity_dir_base, (0.0, 0.0, -1.0))  # nothing changed

@@ -292,8 +292,15 @@ class Estimator:
         measured = self._corrected(self._validated(quats))
         if base_imu_wxyz is not None:
             (base_meas,) = self._validated([base_imu_wxyz], names=["base IMU"])
+            corrected = self._base_corrected(base_meas)
+            if self._base_mounting is not None:
+                # Zeroed again (a calibration's rezero, with the compass fitted since): the base IMU's mounting
+                # stays, and the base frame is its reading, heading error taken out, less that mounting. Kept
+                # where the first zero put it, the base frame would carry that reading's heading error, and
+                # every bend would read turned by it (2-3 deg of phi on a pitched arm, docs/EXPERIMENTS.md).
+                self._base = _mul_conj(corrected, self._base_mounting)
             self._base_raw = base_meas
-            self._base_mounting = _conj_mul(self._base, self._base_corrected(base_meas))
+            self._base_mounting = _conj_mul(self._base, corrected)
         else:
             self._base_mounting = self._base_raw = None
         k0 = np.zeros((self._n, 2)) if k_at_zero is None else np.asarray(k_at_zero, dtype=float).reshape(self._n, 2)

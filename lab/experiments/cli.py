@@ -18,6 +18,7 @@ from lab.experiments.progress import ProgressBar
 from lab.experiments.runner import EXPERIMENTS, JobSpec, default_jobs, recording_of, run_jobs
 from lab.experiments.runner_zenoh import format_status
 from lab.experiments.schedule import ExperimentError
+from lab.experiments.vehicle import tilted
 from lab.yardstick import yardstick_s as measure_yardstick_s
 from sim.plant import Plant, PlantError
 from topside.config import ConfigError, load_config
@@ -41,6 +42,10 @@ def add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--calibrate", action="store_true",
                         help="run topside calibrate on the twin after zeroing (not counted in any window)")
+    parser.add_argument("--zero-in-place", action="store_true",
+                        help="on a plant with tilted gravity, zero the arm where it stands, sagging (default: with "
+                             "the vehicle level, then tilted to the plant's attitude, as the README tells an "
+                             "operator; not counted in any window)")
     parser.add_argument("--ablate", action="store_true",
                         help="also run each effect of a bead plant switched off in turn (wet weight, bead friction, "
                              "drag, the non-PCC shape) and compare them in report.md; five runs' time")
@@ -89,7 +94,7 @@ def run_experiment_command(args: argparse.Namespace) -> int:
                      trials=args.trials, dwell_s=args.dwell, seed=args.seed, out=Path(args.out),
                      zenoh=args.zenoh, jobs=args.jobs, postures=postures, targets=args.targets,
                      progress=not args.no_progress, config_file=args.config, calibrate=args.calibrate,
-                     ablate=args.ablate)
+                     ablate=args.ablate, zero_level=tilted(plant) and not args.zero_in_place)
     except ExperimentError as exc:
         print(f"topside experiment: {exc}", file=sys.stderr)
         return 1
@@ -106,7 +111,7 @@ def run_experiment_command(args: argparse.Namespace) -> int:
 def run(which: str, controller: str, *, plant: Plant, plant_name: str, trials: int, dwell_s: float,
         seed: int | None, out: Path, zenoh: bool = False, jobs: int = 1, postures=None, targets=None,
         progress: bool = True, status=None, config_file: str | Path | None = None, calibrate: bool = False,
-        console_port: int | None = None, ablate: bool = False) -> dict:
+        console_port: int | None = None, ablate: bool = False, zero_level: bool = False) -> dict:
     """Run, measure, write report.json, report.md and the figures into ``out``; return the paths and report.
     ``ablate``: then the same on each variant of :mod:`lab.experiments.ablation`, in ``out/ablation/NAME``,
     compared in the report."""
@@ -117,7 +122,7 @@ def run(which: str, controller: str, *, plant: Plant, plant_name: str, trials: i
     config_file = None if config_file is None else str(Path(config_file).resolve())
     specs = [JobSpec(e, c, k, plant, seed, dwell_s, zenoh, postures, targets,
                      str(out / "logs" / f"{c}-{e}-{k + 1}") if zenoh else None, config_file, calibrate,
-                     console_port)
+                     console_port, zero_level)
              for c in controllers for k in range(trials) for e in experiments]
     bar = ProgressBar(1.0, enabled=progress)
     status_state = {"line": ""}
@@ -149,7 +154,7 @@ def run(which: str, controller: str, *, plant: Plant, plant_name: str, trials: i
     wall_s = time.monotonic() - start
     header = {"experiment": which, "plant": plant_name, "plant_model": plant.model,
               **({"topside_config": config_file} if config_file else {}),
-              "seed": seed, "trials": trials, "dwell_s": dwell_s, "calibrated": calibrate,
+              "seed": seed, "trials": trials, "dwell_s": dwell_s, "calibrated": calibrate, "zeroed_level": zero_level,
               "runner": "zenoh (real processes, real time)" if zenoh else "lockstep (virtual time)",
               "errors_measured_on": "twin truth q_true against q_d (the estimate's errors under 'estimate')",
               "wall_time_s": round(wall_s, 1), "machine_yardstick_s": round(yardstick_s, 4)}
@@ -166,7 +171,8 @@ def run(which: str, controller: str, *, plant: Plant, plant_name: str, trials: i
         for v in ablation.variants(plant):
             sub = run(which, controller, plant=v.plant, plant_name=f"{plant_name}, {v.name}", trials=trials,
                       dwell_s=dwell_s, seed=seed, out=out / "ablation" / v.name, jobs=jobs, postures=postures,
-                      targets=targets, progress=progress, config_file=config_file, calibrate=calibrate)
+                      targets=targets, progress=progress, config_file=config_file, calibrate=calibrate,
+                      zero_level=zero_level)
             full["ablation"]["variants"].append({"name": v.name, "switched_off": v.switched_off,
                                                  "plant_model": v.plant.model, "wall_time_s": round(sub["wall_s"], 1),
                                                  "headline": ablation.headline(sub["report"])})

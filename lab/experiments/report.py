@@ -89,6 +89,11 @@ def markdown(report: dict, figures: list[Path], wall_s: float | None) -> str:
              f"{report['seed']} + k, and draws its pushes from the same number), {report['trials']} trial(s), "
              f"dwell {report['dwell_s']:g} s per set-point, {report['runner']}",
              *([f"- topside configuration: `{report['topside_config']}`"] if report.get("topside_config") else []),
+             *(["- before the windows: " + " then ".join(
+                 step for step, done in (("the arm zeroed with the vehicle level, then tilted to the plant's "
+                                          "attitude (the default on a tilted plant)", report.get("zeroed_level")),
+                                         ("`topside calibrate` (`--calibrate`)", report.get("calibrated"))) if done)]
+               if report.get("zeroed_level") or report.get("calibrated") else []),
              "- **Errors are measured on the twin's truth** (`q_true`, the simulated arm's own configuration) "
              "against the goal `q_d`; the IMU estimate's error (`q` against `q_d`, and the PCC tip against the "
              "true tip) is given beside it. Steady state = the last 5 s of each window (as in the paper). "

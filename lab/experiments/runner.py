@@ -47,6 +47,8 @@ class JobSpec:
     """Run ``topside calibrate`` on the twin after zeroing, before the windows."""
     console_port: int | None = None
     """Over Zenoh: also serve ``topside console`` on this web port while the run goes (the demo)."""
+    zero_level: bool = False
+    """Zero with the vehicle level, then tilt it to the plant's attitude (lab/experiments/vehicle.py)."""
 
     @property
     def trial_seed(self) -> int:
@@ -101,11 +103,12 @@ def run_job(spec: JobSpec, progress=None, status=None, keep_recording: bool | No
                 status(state, label["text"])
 
         driver = ZenohDriver(spec.controller, plant, log_dir=spec.log_dir, status=on_status,
-                             config_file=spec.config_file, console_port=spec.console_port, calibrate=spec.calibrate)
+                             config_file=spec.config_file, console_port=spec.console_port, calibrate=spec.calibrate,
+                             zero_level=spec.zero_level)
     else:
         from lab.experiments.runner_lockstep import LockstepDriver
 
-        driver = LockstepDriver(spec.controller, plant, config, calibrate=spec.calibrate)
+        driver = LockstepDriver(spec.controller, plant, config, calibrate=spec.calibrate, zero_level=spec.zero_level)
     with driver:
         rec = play(driver, windows, on_progress)
     if spec.experiment == "posture":

@@ -7,6 +7,7 @@ import logging
 import numpy as np
 
 from lab.experiments.schedule import ExperimentError, Recording
+from lab.experiments.vehicle import TILT_S, TILT_SETTLE_S, level_plant, tilt_params
 from lab.harness import LockstepSystem
 from sim.plant import Plant
 from topside.calibrate import SWING_RATE_DEG_S
@@ -22,16 +23,18 @@ class LockstepDriver:
     """The ``play`` driver interface over a ``LockstepSystem``. Context manager."""
 
     def __init__(self, controller: str, plant: Plant, config: TopsideConfig | None = None, *,
-                 calibrate: bool = False) -> None:
+                 calibrate: bool = False, zero_level: bool = False) -> None:
         self.config = (config or TopsideConfig()).replace(control={"controller": controller})
         self.plant = plant
         self.calibrate = calibrate
+        self.zero_level = zero_level
+        """Zero with the vehicle level, then tilt it to the plant's attitude (lab/experiments/vehicle.py)."""
         self.calibration: dict | None = None
         """The fit of ``topside calibrate`` when run first (``calibrate=True``)."""
         self.system: LockstepSystem | None = None
 
     def start(self) -> LockstepDriver:
-        self.system = LockstepSystem(self.config, self.plant)
+        self.system = LockstepSystem(self.config, level_plant(self.plant) if self.zero_level else self.plant)
         waited = 0.0
         while self.system.topside.safety.mode != "ACTIVE":
             if waited >= READY_TIMEOUT_S:
@@ -41,6 +44,9 @@ class LockstepDriver:
             waited += 0.5
         self.system.run_for(0.5)
         self.system.read_imus_at_control_rate()  # the topside's inputs unchanged, half the subsea work
+        if self.zero_level:  # zeroed level: now the vehicle tilts to its working attitude
+            self.system.sim_command("vehicle_tilt", **tilt_params(self.plant))
+            self.system.run_for(TILT_S + TILT_SETTLE_S)
         if self.calibrate:  # as an operator would, before the experiment (its windows start afterwards)
             self.system.mode("calibrate")
             model, waited = self.system.topside.commands.model, 0.0

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from lab.experiments.schedule import ExperimentError, Recording
+from lab.experiments.vehicle import TILT_S, TILT_SETTLE_S, level_plant, tilt_params
 from lab.launch import Managed, free_port
 from protocol import (
     ArmState,
@@ -99,9 +100,11 @@ class ZenohDriver:
 
     def __init__(self, controller: str, plant: Plant, *, log_dir: str | Path | None = None,
                  status=None, config_file: str | Path | None = None, console_port: int | None = None,
-                 calibrate: bool = False) -> None:
+                 calibrate: bool = False, zero_level: bool = False) -> None:
         self.controller = controller
         self.calibrate = calibrate
+        self.zero_level = zero_level
+        """Zero with the vehicle level, then tilt it to the plant's attitude (lab/experiments/vehicle.py)."""
         self.calibration: dict | None = None
         """How ``topside calibrate`` ended when run first (``calibrate=True``): the event's code and text."""
         self._events: list[Event] = []
@@ -138,7 +141,7 @@ class ZenohDriver:
         log_dir.mkdir(parents=True, exist_ok=True)
         self.log_dir = log_dir
         plant_file = work / "plant.toml"
-        plant_file.write_text(dump_default_toml(self.plant))
+        plant_file.write_text(dump_default_toml(level_plant(self.plant) if self.zero_level else self.plant))
         config_file = operator_config_file(self.config_file, self.plant, work)
         link = work / "servo"
         port = free_port()
@@ -166,6 +169,9 @@ class ZenohDriver:
         self._wait(seen.is_set, READY_TIMEOUT_S, "the topside node's liveliness token")
         self._wait(lambda: self.latest is not None and self.latest.mode == "ACTIVE" and self._truth is not None,
                    READY_TIMEOUT_S, "the arm to be zeroed and ACTIVE")
+        if self.zero_level:  # zeroed level: now the vehicle tilts to its working attitude
+            self.sim_command("vehicle_tilt", **tilt_params(self.plant))
+            self.advance(TILT_S + TILT_SETTLE_S)
         if self.calibrate:
             self._calibrate()
         self._t0 = time.monotonic()

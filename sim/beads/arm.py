@@ -100,6 +100,8 @@ class BeadArm:
         self._drag = MorisonDrag(layout.link_lengths_m, p.bead_width_m, water, p.drag_coefficient_transverse,
                                  p.drag_coefficient_axial) if p.with_water else None
         self._payload_weight = np.zeros(3)
+        self._payload_wet_kg = 0.0
+        self._dry_wet_kg = layout.dry_mass_kg - water * layout.volume_m3
         self._kt = p.tendon_stiffness_N_per_m
         n_tendons = len(design.tendons)
         k_arm, k_drive = p.tendon_spring_split_N_per_m()
@@ -163,8 +165,16 @@ class BeadArm:
         radius = (3.0 * volume / (4.0 * math.pi)) ** (1.0 / 3.0)
         self.model.body_mass[self._payload] = inertial
         self.model.body_inertia[self._payload] = 0.4 * inertial * radius**2
-        self._payload_weight = (mass_kg - self._water * volume) * self._g
+        self._payload_wet_kg = mass_kg - self._water * volume
+        self._payload_weight = self._payload_wet_kg * self._g
         self._fresh = False  # the mass matrix changed: the next step starts with mj_step1
+
+    def set_gravity_dir(self, gravity_dir_base) -> None:
+        """Gravity along the unit ``gravity_dir_base`` (base frame) from now on, the vehicle tilted: every link's
+        weight less buoyancy and the payload's turn with it."""
+        self._g = self.params.gravity_m_s2 * np.asarray(gravity_dir_base, dtype=float)
+        self._link_weight = self._dry_wet_kg[:, None] * self._g
+        self._payload_weight = self._payload_wet_kg * self._g
 
     def add_point_force(self, s_m: float, force_xyz_N, t0_s: float, t1_s: float) -> None:
         """Push with ``force_xyz_N`` (base frame) at arc length ``s_m`` from the base during ``[t0_s, t1_s)``."""

@@ -143,8 +143,10 @@ def run(which: str, controller: str, *, plant: Plant, plant_name: str, trials: i
         from lab.experiments.disturbance import feedforward_oracle, locked_motor_baseline
 
         seeded = dataclasses.replace(plant, seed=seed)
-        extras = {"locked_motors": functools.partial(locked_motor_baseline, seeded, config_file=config_file),
-                  "feedforward_oracle": functools.partial(feedforward_oracle, seeded, config_file=config_file)}
+        extras = {"locked_motors": functools.partial(locked_motor_baseline, seeded, config_file=config_file,
+                                                     zero_level=zero_level),
+                  "feedforward_oracle": functools.partial(feedforward_oracle, seeded, config_file=config_file,
+                                                          zero_level=zero_level)}
     yardstick_s = measure_yardstick_s()
     start = time.monotonic()
     try:

@@ -72,16 +72,21 @@ def _deviation_deg(system, q_d: np.ndarray) -> np.ndarray:
     return np.degrees(np.abs(m.config_error(np.asarray(system.twin.q)[None], q_d[None])[0])).reshape(-1)
 
 
-def _held_system(plant, controller: str, config_file: str | None = None):
-    """A lockstep system holding q_d under control after ``LOCKED_SETTLE_S``, and ``q_d``."""
+def _held_system(plant, controller: str, config_file: str | None = None, zero_level: bool = False):
+    """A lockstep system holding q_d under control after ``LOCKED_SETTLE_S``, and ``q_d``; ``zero_level``: zeroed
+    with the vehicle level, then tilted to the plant's attitude, as the experiments' driver does."""
+    from lab.experiments.vehicle import TILT_S, TILT_SETTLE_S, level_plant, tilt_params
     from lab.harness import LockstepSystem
     from topside.config import load_config
 
     config = load_config(config_file).replace(control={"controller": controller})
     q_d = disturbance_q()
-    system = LockstepSystem(config, plant)
+    system = LockstepSystem(config, level_plant(plant) if zero_level else plant)
     try:
         system.run_for(3.0)
+        if zero_level:
+            system.sim_command("vehicle_tilt", **tilt_params(plant))
+            system.run_for(TILT_S + TILT_SETTLE_S)
         system.goto_config(q_d)
         system.run_for(LOCKED_SETTLE_S)
     except BaseException:
@@ -111,12 +116,12 @@ def _kappa_deviation_deg(system, q_d: np.ndarray) -> np.ndarray:
 
 
 def locked_motor_baseline(plant, controller: str = "improved", mass_kg: float = LOCKED_MASS_KG,
-                          config_file: str | None = None) -> dict:
+                          config_file: str | None = None, zero_level: bool = False) -> dict:
     """The arm's own answer to the payload, what any controller starts from: hold q_d under
     control, then stop the topside (every servo holds its last goal) and attach ``mass_kg`` at the tip.
     Reports the deviation per variable after one control period (what the arm does before a controller
     can have acted on the first sample of the load) and over ``LOCKED_WATCH_S``, in lockstep."""
-    system, q_d = _held_system(plant, controller, config_file)
+    system, q_d = _held_system(plant, controller, config_file, zero_level)
     with system:
         period_s = 1.0 / system.config.control.rate_hz
         before = _deviation_deg(system, q_d)
@@ -127,7 +132,7 @@ def locked_motor_baseline(plant, controller: str = "improved", mass_kg: float = 
     def at(seconds: float) -> list[float]:
         return dev[min(int(np.searchsorted(t, seconds - 1e-9)), len(t) - 1)].tolist()
 
-    return {"mass_kg": mass_kg, "control_period_s": period_s, "watch_s": LOCKED_WATCH_S,
+    return {"mass_kg": mass_kg, "control_period_s": period_s, "watch_s": LOCKED_WATCH_S, "zeroed_level": zero_level,
             "deviation_before_deg": before.tolist(),
             "deviation_after_one_control_period_deg": at(period_s),
             "deviation_at_ms": {str(ms): at(ms / 1e3) for ms in (10, 20, 50, 100)},
@@ -138,13 +143,13 @@ def locked_motor_baseline(plant, controller: str = "improved", mass_kg: float = 
 
 
 def feedforward_oracle(plant, controller: str = "improved", mass_kg: float = LOCKED_MASS_KG,
-                       config_file: str | None = None) -> dict:
+                       config_file: str | None = None, zero_level: bool = False) -> dict:
     """The best these servos can do against the payload: hold q_d with ``mass_kg`` attached for
     ``ORACLE_HOLD_S`` and keep the servo goals it ends at; release it and hold again; then stop the topside and,
     at the instant the mass is attached once more, send every servo straight to the kept goals (it moves at its
     profile limits). No feedback law can answer sooner than that, nor know the load better; its max deviation
     over ``ORACLE_WATCH_S`` is what a law could reach at best with these servos, in lockstep."""
-    system, q_d = _held_system(plant, controller, config_file)
+    system, q_d = _held_system(plant, controller, config_file, zero_level)
     with system:
         ids = list(system.config.servo.ids)
         quantum_unloaded = _slip_quantum_deg(system)
@@ -161,7 +166,7 @@ def feedforward_oracle(plant, controller: str = "improved", mass_kg: float = LOC
         system.sim_command("payload", mass_kg=mass_kg)
         system.servo_bus.write_goal_ticks(loaded)
         t, dev, kappa = _watch(system, q_d, ORACLE_WATCH_S)
-    return {"mass_kg": mass_kg, "watch_s": ORACLE_WATCH_S, "hold_s": ORACLE_HOLD_S,
+    return {"mass_kg": mass_kg, "watch_s": ORACLE_WATCH_S, "hold_s": ORACLE_HOLD_S, "zeroed_level": zero_level,
             "max_deviation_deg": dev.max(axis=0).tolist(),
             "kappa_max_deviation_deg": kappa.max(axis=0).tolist(),
             "at_s": [float(t[j]) for j in dev.argmax(axis=0)],

@@ -291,9 +291,11 @@ class ImprovedController(Controller):
                 self._error_f[jump.repeat(2)] = error[jump.repeat(2)]
         error = self._error_f
         # The dead band shrinks for a gently bent segment (theta_d below 20 deg): there a curvature error is a
-        # large phi error, and such a segment carries little tendon load, so little stiction to hunt on.
+        # large phi error, and such a segment carries little tendon load, so little stiction to hunt on. Down to a
+        # tenth at 2 deg and below: at theta_d = 5 deg a quarter of the band (0.04 deg) still held the PCC twin's
+        # arm stuck 0.06-0.11 deg off, 0.74 deg of phi (docs/EXPERIMENTS.md).
         theta_d = row_norms(k_d)
-        band = math.radians(c.integral_deadband_deg) * clip(theta_d / math.radians(20.0), 0.25, 1.0)
+        band = math.radians(c.integral_deadband_deg) * clip(theta_d / math.radians(20.0), 0.1, 1.0)
         seg_err = row_norms(error.reshape(-1, 2))
         # The integrator's input saturates at integral_zone: a large error (the servos still slewing to a new
         # goal) is the feed-forward's and the P term's job, and integrating all of it would wind up and

@@ -75,18 +75,17 @@ def _deviation_deg(system, q_d: np.ndarray) -> np.ndarray:
 def _held_system(plant, controller: str, config_file: str | None = None, zero_level: bool = False):
     """A lockstep system holding q_d under control after ``LOCKED_SETTLE_S``, and ``q_d``; ``zero_level``: zeroed
     with the vehicle level, then tilted to the plant's attitude, as the experiments' driver does."""
-    from lab.experiments.vehicle import TILT_S, TILT_SETTLE_S, level_plant, tilt_params
+    from lab.experiments.vehicle import starting_plant, tilt_to
     from lab.harness import LockstepSystem
     from topside.config import load_config
 
     config = load_config(config_file).replace(control={"controller": controller})
     q_d = disturbance_q()
-    system = LockstepSystem(config, level_plant(plant) if zero_level else plant)
+    system = LockstepSystem(config, starting_plant(plant, zero_level))
     try:
         system.run_for(3.0)
         if zero_level:
-            system.sim_command("vehicle_tilt", **tilt_params(plant))
-            system.run_for(TILT_S + TILT_SETTLE_S)
+            tilt_to(plant, system.sim_command, system.run_for)
         system.goto_config(q_d)
         system.run_for(LOCKED_SETTLE_S)
     except BaseException:

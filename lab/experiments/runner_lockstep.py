@@ -7,7 +7,7 @@ import logging
 import numpy as np
 
 from lab.experiments.schedule import ExperimentError, Recording
-from lab.experiments.vehicle import TILT_S, TILT_SETTLE_S, level_plant, tilt_params
+from lab.experiments.vehicle import starting_plant, tilt_to
 from lab.harness import LockstepSystem
 from sim.plant import Plant
 from topside.calibrate import SWING_RATE_DEG_S
@@ -34,7 +34,7 @@ class LockstepDriver:
         self.system: LockstepSystem | None = None
 
     def start(self) -> LockstepDriver:
-        self.system = LockstepSystem(self.config, level_plant(self.plant) if self.zero_level else self.plant)
+        self.system = LockstepSystem(self.config, starting_plant(self.plant, self.zero_level))
         waited = 0.0
         while self.system.topside.safety.mode != "ACTIVE":
             if waited >= READY_TIMEOUT_S:
@@ -45,8 +45,7 @@ class LockstepDriver:
         self.system.run_for(0.5)
         self.system.read_imus_at_control_rate()  # the topside's inputs unchanged, half the subsea work
         if self.zero_level:  # zeroed level: now the vehicle tilts to its working attitude
-            self.system.sim_command("vehicle_tilt", **tilt_params(self.plant))
-            self.system.run_for(TILT_S + TILT_SETTLE_S)
+            tilt_to(self.plant, self.system.sim_command, self.system.run_for)
         if self.calibrate:  # as an operator would, before the experiment (its windows start afterwards)
             self.system.mode("calibrate")
             model, waited = self.system.topside.commands.model, 0.0

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from lab.experiments.schedule import ExperimentError, Recording
-from lab.experiments.vehicle import TILT_S, TILT_SETTLE_S, level_plant, tilt_params
+from lab.experiments.vehicle import starting_plant, tilt_to
 from lab.launch import Managed, free_port
 from protocol import (
     ArmState,
@@ -141,7 +141,7 @@ class ZenohDriver:
         log_dir.mkdir(parents=True, exist_ok=True)
         self.log_dir = log_dir
         plant_file = work / "plant.toml"
-        plant_file.write_text(dump_default_toml(level_plant(self.plant) if self.zero_level else self.plant))
+        plant_file.write_text(dump_default_toml(starting_plant(self.plant, self.zero_level)))
         config_file = operator_config_file(self.config_file, self.plant, work)
         link = work / "servo"
         port = free_port()
@@ -170,8 +170,7 @@ class ZenohDriver:
         self._wait(lambda: self.latest is not None and self.latest.mode == "ACTIVE" and self._truth is not None,
                    READY_TIMEOUT_S, "the arm to be zeroed and ACTIVE")
         if self.zero_level:  # zeroed level: now the vehicle tilts to its working attitude
-            self.sim_command("vehicle_tilt", **tilt_params(self.plant))
-            self.advance(TILT_S + TILT_SETTLE_S)
+            tilt_to(self.plant, self.sim_command, self.advance)
         if self.calibrate:
             self._calibrate()
         self._t0 = time.monotonic()

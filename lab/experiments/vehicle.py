@@ -47,3 +47,15 @@ def tilt_params(plant: Plant) -> dict[str, float]:
     """The ``vehicle_tilt`` command's parameters that take a level twin to ``plant``'s attitude."""
     g = np.asarray(plant.mechanics.gravity_dir_base, dtype=float)
     return {"gx": float(g[0]), "gy": float(g[1]), "gz": float(g[2]), "duration_s": TILT_S}
+
+
+def starting_plant(plant: Plant, zero_level: bool) -> Plant:
+    """What the twin starts as: ``plant`` level with ``zero_level``, else ``plant`` itself."""
+    return level_plant(plant) if zero_level else plant
+
+
+def tilt_to(plant: Plant, sim_command, advance) -> None:
+    """After a level zero: tilt the vehicle to ``plant``'s attitude and hold the arm while it settles, through the
+    driver's ``sim_command(action, **params)`` and ``advance(seconds)``."""
+    sim_command("vehicle_tilt", **tilt_params(plant))
+    advance(TILT_S + TILT_SETTLE_S)

@@ -7,8 +7,8 @@ A segment bent by the curvature vector ``k = (kx, ky)``, ``theta = |k|``, ``s = 
 
 and the Jacobians need ``da/ds`` and ``db/ds``. All five are entire functions of ``s``; below
 ``SERIES_BELOW_S`` they are evaluated from their Taylor series, so nothing divides by theta. The
-vector path (numpy arrays, one entry per segment) and the scalar path (one plain float, faster for a few
-segments) are the same formulas, side by side, and are tested equal.
+vector path (numpy arrays, one entry per segment) and the scalar path (one plain float, compiled with numba
+for the compiled kinematics of :mod:`pcc.geometry`) are the same formulas, side by side, and are tested equal.
 
 Example (the straight arm): ``arc_coefficients_scalar(0.0)`` -> ``(1.0, 0.5, -1/6, -1/24, 1/6)``.
 """
@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 __all__ = ["SERIES_BELOW_S", "arc_coefficients", "arc_coefficients_scalar"]
 
@@ -26,6 +27,7 @@ SERIES_BELOW_S = 1e-4
 and the closed forms lose at most ~eps / s ~ 1e-12 just above it."""
 
 
+@njit(cache=True)
 def _series(z):
     """``(a, b, da/ds, db/ds, c)`` from their Taylor series in ``z = s`` (floats or arrays)."""
     a = 1.0 + z * (-1.0 / 6 + z * (1.0 / 120 + z * (-1.0 / 5040 + z / 362880)))
@@ -36,6 +38,7 @@ def _series(z):
     return a, b, a_s, b_s, c
 
 
+@njit(cache=True)
 def arc_coefficients_scalar(s: float) -> tuple[float, float, float, float, float]:
     """``(a, b, da/ds, db/ds, c)`` of one segment with ``s = theta^2`` (plain floats).
 
@@ -65,6 +68,6 @@ def arc_coefficients(s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
     b_s = (a - 2.0 * b) / (2.0 * ss)
     c = (1.0 - a) / ss
     if small.any():
-        series = _series(s)
+        series = _series.py_func(s)  # numpy arrays: the plain Python function
         a, b, a_s, b_s, c = (np.where(small, lo, hi) for lo, hi in zip(series, (a, b, a_s, b_s, c), strict=True))
     return a, b, a_s, b_s, c

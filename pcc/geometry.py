@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from pcc.arcs import arc_coefficients, arc_coefficients_scalar
 
@@ -76,11 +77,11 @@ def chain(rot: np.ndarray, trans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return rot_0, pos_0
 
 
-# Arms with at most this many segments take the plain-float paths below: for n = 3 they are several
-# times faster than the numpy ones, whose cost is dominated by per-call overhead. Both are tested equal.
-_SCALAR_MAX_SEGMENTS = 6
+# The plain-float paths below are compiled (numba, cached next to this file after the first call): for a few
+# segments the numpy path's cost is its per-call overhead, these take microseconds. Both are tested equal.
 
 
+@njit(cache=True)
 def bend_rotation(r: tuple, kx: float, ky: float, a: float, b: float) -> tuple:
     """``R @ R_seg`` in plain floats: the row-major rotation ``r`` (9 floats) followed by the bend of one
     segment with curvature vector ``(kx, ky)`` and arc coefficients ``a = sin(t)/t``, ``b = (1 - cos t)/t^2``
@@ -102,22 +103,7 @@ def bend_rotation(r: tuple, kx: float, ky: float, a: float, b: float) -> tuple:
 _IDENTITY9 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
 
-def _through_segment(rot: tuple, origin: tuple, kx: float, ky: float, length: float, a: float,
-                     b: float) -> tuple[tuple, tuple[float, float, float]]:
-    """The frame at the tip of one segment from the frame ``rot`` (9 row-major floats), ``origin`` at its
-    base: the origin moves by ``R L (b kx, b ky, a)``, the rotation bends by :func:`bend_rotation`.
-
-    Example: ``_through_segment(_IDENTITY9, (0, 0, 0), 0.0, 0.0, 0.5, 1.0, 0.5)`` -> ``(_IDENTITY9, (0, 0, 0.5))``.
-    """
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
-    px, py, pz = origin
-    tx, ty, tz = length * b * kx, length * b * ky, length * a
-    px += r00 * tx + r01 * ty + r02 * tz
-    py += r10 * tx + r11 * ty + r12 * tz
-    pz += r20 * tx + r21 * ty + r22 * tz
-    return bend_rotation(rot, kx, ky, a, b), (px, py, pz)
-
-
+@njit(cache=True)
 def _segment_partials(kx: float, ky: float, length: float, s: float, a: float, b: float, a_s: float, b_s: float,
                       rx: float, ry: float, rz: float) -> tuple[float, float, float, float, float, float]:
     """``dt/dk + (dR/dk) r`` of one segment in its base frame, columns ``k_x`` then ``k_y`` (6 floats:
@@ -141,115 +127,135 @@ def _segment_partials(kx: float, ky: float, length: float, s: float, a: float, b
     )
 
 
-def _chain_scalar(kx_seq: list[float], ky_seq: list[float], lengths: list[float]) -> tuple[list, list, list]:
-    """The chain in plain floats, per segment: ``(kx, ky, L, s, a, b, a_s, b_s)`` (``s = |k|^2`` and its arc
-    coefficients), the base-frame rotation before it (9 row-major floats, ``R_0^{i}``), and the origin and
-    rotation after it (12 floats, ``p_0^{i+1}`` then ``R_0^{i+1}``)."""
+@njit(cache=True)
+def _chain_compiled(k: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The chain of curvature vectors ``k`` (n, 2), per segment: ``(kx, ky, L, s, a, b, a_s, b_s)`` (n, 8)
+    (``s = |k|^2`` and its arc coefficients), the base-frame rotation before it (n, 9, row-major, ``R_0^{i}``),
+    and the origin and rotation after it (n, 12: ``p_0^{i+1}`` then ``R_0^{i+1}``)."""
+    n = k.shape[0]
+    coeffs = np.empty((n, 8))
+    rots = np.empty((n, 9))
+    ends = np.empty((n, 12))
     rot = _IDENTITY9
     px = py = pz = 0.0
-    coeffs, rots, ends = [], [], []
-    for kx, ky, length in zip(kx_seq, ky_seq, lengths, strict=True):
+    for i in range(n):
+        kx, ky, length = k[i, 0], k[i, 1], lengths[i]
         s = kx * kx + ky * ky
         a, b, a_s, b_s, _ = arc_coefficients_scalar(s)
-        coeffs.append((kx, ky, length, s, a, b, a_s, b_s))
-        rots.append(rot)
-        rot, (px, py, pz) = _through_segment(rot, (px, py, pz), kx, ky, length, a, b)
-        ends.append((px, py, pz, *rot))
+        coeffs[i, 0], coeffs[i, 1], coeffs[i, 2], coeffs[i, 3] = kx, ky, length, s
+        coeffs[i, 4], coeffs[i, 5], coeffs[i, 6], coeffs[i, 7] = a, b, a_s, b_s
+        for j in range(9):
+            rots[i, j] = rot[j]
+        # the origin moves by R L (b kx, b ky, a), the rotation bends by bend_rotation
+        tx, ty, tz = length * b * kx, length * b * ky, length * a
+        px += rot[0] * tx + rot[1] * ty + rot[2] * tz
+        py += rot[3] * tx + rot[4] * ty + rot[5] * tz
+        pz += rot[6] * tx + rot[7] * ty + rot[8] * tz
+        rot = bend_rotation(rot, kx, ky, a, b)
+        ends[i, 0], ends[i, 1], ends[i, 2] = px, py, pz
+        for j in range(9):
+            ends[i, 3 + j] = rot[j]
     return coeffs, rots, ends
 
 
-def _weight_forces_scalar(kx_seq: list[float], ky_seq: list[float], lengths: list[float],
-                          gravity: tuple[float, float, float], weights: list[float], points: int,
-                          payload: float) -> list[float]:
-    """Generalised force (2n floats) of dead weights along the unit ``gravity``: ``weights[i] / points`` at
-    fractions ``(j + 1/2) / points`` of segment i's arc and ``payload`` at the tip, by virtual work
+@njit(cache=True)
+def _weight_forces_compiled(k: np.ndarray, lengths: np.ndarray, gx: float, gy: float, gz: float,
+                            weights: np.ndarray, points: int, payload: float) -> np.ndarray:
+    """Generalised force (2n,) of dead weights along the unit gravity ``(gx, gy, gz)``: ``weights[i] / points``
+    at fractions ``(j + 1/2) / points`` of segment i's arc and ``payload`` at the tip, by virtual work
     ``Q_i = sum_p w_p (dp_p/dk_i)^T g``. The weights beyond segment i act through the segment as their total
     at their centroid (``dp/dk_i`` is linear in the point's place in the tip frame); those on it through the
     part of its arc below them (``d/dk [t(f k, f L)] = f t'(f k, f L)``)."""
-    n = len(kx_seq)
-    gx, gy, gz = gravity
-    fractions = [(j + 0.5) / points for j in range(points)]
-    coeffs, rots, ends = _chain_scalar(kx_seq, ky_seq, lengths)
-    sums = []
+    n = k.shape[0]
+    coeffs, rots, ends = _chain_compiled(k, lengths)
+    sums = np.empty((n, 3))
+    along = np.empty((n, points, 5))  # per point: f, a, b, a_s, b_s of the arc below it
     for i in range(n):
-        kx, ky, length, s, _, _, _, _ = coeffs[i]
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rots[i]
-        px, py, pz = ends[i - 1][:3] if i else (0.0, 0.0, 0.0)
+        kx, ky, length, s = coeffs[i, 0], coeffs[i, 1], coeffs[i, 2], coeffs[i, 3]
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = (rots[i, 0], rots[i, 1], rots[i, 2], rots[i, 3],
+                                                       rots[i, 4], rots[i, 5], rots[i, 6], rots[i, 7], rots[i, 8])
+        if i:
+            px, py, pz = ends[i - 1, 0], ends[i - 1, 1], ends[i - 1, 2]
+        else:
+            px = py = pz = 0.0
         w = weights[i] / points
         sx = sy = sz = 0.0  # weight times position of the points on this segment, base frame
-        along = []
-        for f in fractions:
+        for j in range(points):
+            f = (j + 0.5) / points
             af, bf, af_s, bf_s, _ = arc_coefficients_scalar(f * f * s)
-            along.append((f, af, bf, af_s, bf_s))
+            along[i, j, 0], along[i, j, 1], along[i, j, 2], along[i, j, 3], along[i, j, 4] = f, af, bf, af_s, bf_s
             tx, ty, tz = f * length * bf * f * kx, f * length * bf * f * ky, f * length * af
             sx += w * (px + r00 * tx + r01 * ty + r02 * tz)
             sy += w * (py + r10 * tx + r11 * ty + r12 * tz)
             sz += w * (pz + r20 * tx + r21 * ty + r22 * tz)
-        sums.append((sx, sy, sz, along))
-    px, py, pz = ends[-1][:3]
-    out = [0.0] * (2 * n)
+        sums[i, 0], sums[i, 1], sums[i, 2] = sx, sy, sz
+    out = np.zeros(2 * n)
     total = payload
-    mx, my, mz = payload * px, payload * py, payload * pz  # weight times position of what lies beyond
+    # weight times position of what lies beyond
+    mx, my, mz = payload * ends[n - 1, 0], payload * ends[n - 1, 1], payload * ends[n - 1, 2]
     for i in range(n - 1, -1, -1):
-        kx, ky, length, s, a, b, a_s, b_s = coeffs[i]
-        p00, p01, p02, p10, p11, p12, p20, p21, p22 = rots[i]
-        lx = p00 * gx + p10 * gy + p20 * gz  # gravity in the segment's base frame
-        ly = p01 * gx + p11 * gy + p21 * gz
-        lz = p02 * gx + p12 * gy + p22 * gz
-        ox, oy, oz, q00, q01, q02, q10, q11, q12, q20, q21, q22 = ends[i]
+        kx, ky, length, s, a, b, a_s, b_s = (coeffs[i, 0], coeffs[i, 1], coeffs[i, 2], coeffs[i, 3], coeffs[i, 4],
+                                             coeffs[i, 5], coeffs[i, 6], coeffs[i, 7])
+        lx = rots[i, 0] * gx + rots[i, 3] * gy + rots[i, 6] * gz  # gravity in the segment's base frame
+        ly = rots[i, 1] * gx + rots[i, 4] * gy + rots[i, 7] * gz
+        lz = rots[i, 2] * gx + rots[i, 5] * gy + rots[i, 8] * gz
+        ox, oy, oz = ends[i, 0], ends[i, 1], ends[i, 2]
+        q00, q01, q02, q10, q11, q12, q20, q21, q22 = (ends[i, 3], ends[i, 4], ends[i, 5], ends[i, 6], ends[i, 7],
+                                                       ends[i, 8], ends[i, 9], ends[i, 10], ends[i, 11])
         dx, dy, dz = mx - total * ox, my - total * oy, mz - total * oz
         v = _segment_partials(kx, ky, total * length, s, a, b, a_s, b_s, q00 * dx + q10 * dy + q20 * dz,
                               q01 * dx + q11 * dy + q21 * dz, q02 * dx + q12 * dy + q22 * dz)
         qx = lx * v[0] + ly * v[1] + lz * v[2]
         qy = lx * v[3] + ly * v[4] + lz * v[5]
         w = weights[i] / points
-        for f, af, bf, af_s, bf_s in sums[i][3]:
+        for j in range(points):
+            f, af, bf, af_s, bf_s = along[i, j, 0], along[i, j, 1], along[i, j, 2], along[i, j, 3], along[i, j, 4]
             u = _segment_partials(f * kx, f * ky, w * f * f * length, f * f * s, af, bf, af_s, bf_s, 0.0, 0.0, 0.0)
             qx += lx * u[0] + ly * u[1] + lz * u[2]
             qy += lx * u[3] + ly * u[4] + lz * u[5]
         out[2 * i], out[2 * i + 1] = qx, qy
         total += weights[i]
-        mx, my, mz = mx + sums[i][0], my + sums[i][1], mz + sums[i][2]
+        mx, my, mz = mx + sums[i, 0], my + sums[i, 1], mz + sums[i, 2]
     return out
 
 
-def _tip_and_jacobian_scalar(
-    kx_seq: list[float], ky_seq: list[float], lengths: list[float], with_jacobian: bool = True
-) -> tuple[list[float], list[list[float]] | None]:
-    """Tip position and ``dp/dk`` (3 rows of 2n) in plain floats; same maths as the numpy path."""
-    n = len(kx_seq)
-    coeffs, rots, origins = _chain_scalar(kx_seq, ky_seq, lengths)
-    px, py, pz = origins[-1][:3]
-    tip = [px, py, pz]
-    if not with_jacobian:
-        return tip, None
-    jx: list[float] = []
-    jy: list[float] = []
-    jz: list[float] = []
+@njit(cache=True)
+def _tip_and_jacobian_compiled(k: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Tip position (3,) and ``dp/dk`` (3, 2n) of curvature vectors ``k`` (n, 2); same maths as the numpy path."""
+    n = k.shape[0]
+    coeffs, rots, origins = _chain_compiled(k, lengths)
+    px, py, pz = origins[n - 1, 0], origins[n - 1, 1], origins[n - 1, 2]
+    tip = np.array([px, py, pz])
+    jac = np.empty((3, 2 * n))
     for i in range(n):
-        kx, ky, length, s, a, b, a_s, b_s = coeffs[i]
-        ox, oy, oz, q00, q01, q02, q10, q11, q12, q20, q21, q22 = origins[i]
-        dx, dy, dz = px - ox, py - oy, pz - oz
-        rx = q00 * dx + q10 * dy + q20 * dz
-        ry = q01 * dx + q11 * dy + q21 * dz
-        rz = q02 * dx + q12 * dy + q22 * dz
+        kx, ky, length, s, a, b, a_s, b_s = (coeffs[i, 0], coeffs[i, 1], coeffs[i, 2], coeffs[i, 3], coeffs[i, 4],
+                                             coeffs[i, 5], coeffs[i, 6], coeffs[i, 7])
+        dx, dy, dz = px - origins[i, 0], py - origins[i, 1], pz - origins[i, 2]
+        rx = origins[i, 3] * dx + origins[i, 6] * dy + origins[i, 9] * dz
+        ry = origins[i, 4] * dx + origins[i, 7] * dy + origins[i, 10] * dz
+        rz = origins[i, 5] * dx + origins[i, 8] * dy + origins[i, 11] * dz
         v0x, v1x, v2x, v0y, v1y, v2y = _segment_partials(kx, ky, length, s, a, b, a_s, b_s, rx, ry, rz)
-        p00, p01, p02, p10, p11, p12, p20, p21, p22 = rots[i]
-        jx.append(p00 * v0x + p01 * v1x + p02 * v2x)
-        jx.append(p00 * v0y + p01 * v1y + p02 * v2y)
-        jy.append(p10 * v0x + p11 * v1x + p12 * v2x)
-        jy.append(p10 * v0y + p11 * v1y + p12 * v2y)
-        jz.append(p20 * v0x + p21 * v1x + p22 * v2x)
-        jz.append(p20 * v0y + p21 * v1y + p22 * v2y)
-    return tip, [jx, jy, jz]
+        for row in range(3):
+            p0, p1, p2 = rots[i, 3 * row], rots[i, 3 * row + 1], rots[i, 3 * row + 2]
+            jac[row, 2 * i] = p0 * v0x + p1 * v1x + p2 * v2x
+            jac[row, 2 * i + 1] = p0 * v0y + p1 * v1y + p2 * v2y
+    return tip, jac
 
 
-def _frames_scalar(kx_seq: list[float], ky_seq: list[float], lengths: list[float]) -> np.ndarray:
-    """Plain-float ``frames_kappa``: the chain ``T_0^i`` as an ``(n+1, 4, 4)`` array."""
-    rows = [[1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]]
-    for px, py, pz, r00, r01, r02, r10, r11, r12, r20, r21, r22 in _chain_scalar(kx_seq, ky_seq, lengths)[2]:
-        rows.append([r00, r01, r02, px, r10, r11, r12, py, r20, r21, r22, pz, 0.0, 0.0, 0.0, 1.0])
-    return np.array(rows).reshape(-1, 4, 4)
+@njit(cache=True)
+def _frames_compiled(k: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Compiled ``frames_kappa``: the chain ``T_0^i`` as an ``(n+1, 4, 4)`` array."""
+    n = k.shape[0]
+    ends = _chain_compiled(k, lengths)[2]
+    out = np.zeros((n + 1, 4, 4))
+    for i in range(n + 1):
+        out[i, 3, 3] = 1.0
+    out[0, 0, 0] = out[0, 1, 1] = out[0, 2, 2] = 1.0
+    for i in range(n):
+        for row in range(3):
+            out[i + 1, row, 0], out[i + 1, row, 1] = ends[i, 3 + 3 * row], ends[i, 4 + 3 * row]
+            out[i + 1, row, 2], out[i + 1, row, 3] = ends[i, 5 + 3 * row], ends[i, row]
+    return out
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -282,10 +288,15 @@ def to_kappa(q: Any) -> np.ndarray:
 
     Example: ``to_kappa([[pi/2, 0.3]])`` -> ``[[0.0, 0.3]]`` (to rounding).
     """
-    arr = _as_config(q)
-    out = np.empty_like(arr)
-    out[:, 0] = arr[:, 1] * np.cos(arr[:, 0])
-    out[:, 1] = arr[:, 1] * np.sin(arr[:, 0])
+    return _to_kappa_compiled(np.ascontiguousarray(_as_config(q)))
+
+
+@njit(cache=True)
+def _to_kappa_compiled(q: np.ndarray) -> np.ndarray:
+    out = np.empty_like(q)
+    for i in range(q.shape[0]):
+        out[i, 0] = q[i, 1] * math.cos(q[i, 0])
+        out[i, 1] = q[i, 1] * math.sin(q[i, 0])
     return out
 
 
@@ -294,11 +305,16 @@ def from_kappa(k: Any) -> np.ndarray:
 
     Example: ``from_kappa([[0.0, -0.3]])`` -> ``[[-pi/2, 0.3]]``.
     """
-    arr = _as_config(k, "k")
-    out = np.empty_like(arr)
-    out[:, 1] = np.hypot(arr[:, 0], arr[:, 1])
-    phi = np.arctan2(arr[:, 1], arr[:, 0])
-    out[:, 0] = np.where(phi <= -math.pi, phi + 2.0 * math.pi, phi)
+    return _from_kappa_compiled(np.ascontiguousarray(_as_config(k, "k")))
+
+
+@njit(cache=True)
+def _from_kappa_compiled(k: np.ndarray) -> np.ndarray:
+    out = np.empty_like(k)
+    for i in range(k.shape[0]):
+        out[i, 1] = math.hypot(k[i, 0], k[i, 1])
+        phi = math.atan2(k[i, 1], k[i, 0])
+        out[i, 0] = phi + 2.0 * math.pi if phi <= -math.pi else phi
     return out
 
 
@@ -345,7 +361,6 @@ class ArmGeometry:
     tendon_radius_m: float
     proximal_routing_radius_m: float = 0.0
     _kappa_to_length: np.ndarray = field(init=False, repr=False)
-    _lengths_list: list[float] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.n_segments, int | np.integer) or self.n_segments < 1:
@@ -390,7 +405,6 @@ class ArmGeometry:
                 a_mat[rows, 2 * k + 1] = -self.proximal_routing_radius_m * sin_s
         a_mat.flags.writeable = False
         object.__setattr__(self, "_kappa_to_length", a_mat)
-        object.__setattr__(self, "_lengths_list", lengths.tolist())
 
     # -- equality on values (numpy fields) -------------------------------------------------------------
     def _key(self) -> tuple:
@@ -535,16 +549,7 @@ class ArmGeometry:
 
     def frames_kappa(self, k: Any) -> np.ndarray:
         """Frames ``T_0^i`` (i = 0..n) from curvature vectors, shape ``(n+1, 4, 4)``."""
-        kk = self._check_q(k, "k")
-        if self.n_segments <= _SCALAR_MAX_SEGMENTS:
-            return _frames_scalar(kk[:, 0].tolist(), kk[:, 1].tolist(), self._lengths_list)
-        rot, trans = self._local(kk)
-        rot_0, pos_0 = chain(rot, trans)
-        out = np.zeros((self.n_segments + 1, 4, 4))
-        out[:, :3, :3] = rot_0
-        out[:, :3, 3] = pos_0
-        out[:, 3, 3] = 1.0
-        return out
+        return _frames_compiled(np.ascontiguousarray(self._check_q(k, "k")), self.segment_lengths_m)
 
     def frames(self, q: Any) -> np.ndarray:
         """Frames ``T_0^i`` of the base (i = 0) and every segment tip, shape ``(n+1, 4, 4)``.
@@ -680,13 +685,7 @@ class ArmGeometry:
 
         ``dp/dk_i = R_0^{i-1} (dt_i/dk_i + dR_i/dk_i r_i)`` with ``r_i`` the tip seen from frame i.
         """
-        if self.n_segments <= _SCALAR_MAX_SEGMENTS:
-            kk = np.asarray(k, dtype=float)
-            tip_l, jac_l = _tip_and_jacobian_scalar(
-                kk[:, 0].tolist(), kk[:, 1].tolist(), self._lengths_list, with_jacobian=True
-            )
-            return np.array(tip_l), np.array(jac_l)
-        return self._tip_position_and_jacobian_kappa_numpy(k)
+        return _tip_and_jacobian_compiled(np.ascontiguousarray(k, dtype=float), self.segment_lengths_m)
 
     def _tip_position_and_jacobian_kappa_numpy(self, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         kx, ky = k[:, 0], k[:, 1]
@@ -743,10 +742,9 @@ class ArmGeometry:
         w = np.asarray(weights_N, dtype=float).reshape(-1)
         if w.shape != (self.n_segments,):
             raise ValueError(f"weights_N must have {self.n_segments} entries, got {w.shape[0]}")
-        out = _weight_forces_scalar(kk[:, 0].tolist(), kk[:, 1].tolist(), self._lengths_list,
-                                    (float(g[0]), float(g[1]), float(g[2])), w.tolist(), int(points),
-                                    float(payload_N))
-        return np.array(out).reshape(self.n_segments, 2)
+        out = _weight_forces_compiled(np.ascontiguousarray(kk), self.segment_lengths_m, float(g[0]), float(g[1]),
+                                      float(g[2]), np.ascontiguousarray(w), int(points), float(payload_N))
+        return out.reshape(self.n_segments, 2)
 
     def position_jacobian(self, q: Any, coords: str = "phitheta") -> np.ndarray:
         """Analytic Jacobian of the tip position, shape ``(3, 2n)``.

@@ -157,6 +157,40 @@ def test_step_and_travel_limits():
     assert res.saturated.all()
 
 
+def _limits_in_numpy(lim, alpha, pay_out, l_prev, l_proposed, tau):
+    """Rules 1-3 of topside/tension.py written with numpy's array operations, as they were before they were
+    compiled: the reference the compiled loop must match bit for bit."""
+    delta = np.subtract(l_proposed, l_prev, dtype=float)
+    original = delta.copy()
+    slack = tau < lim.tau_min_N
+    delta[slack] -= alpha * (lim.tau_min_N - tau[slack])
+    np.maximum(delta, 0.0, out=delta, where=tau >= lim.tau_warn_N)
+    over = tau > lim.tau_max_N
+    np.maximum(delta, pay_out * (tau - lim.tau_max_N), out=delta, where=over)
+    delta = np.clip(delta, -lim.step_max_m, lim.step_max_m)
+    l_cmd = np.clip(l_prev + delta, -lim.travel_max_m, lim.travel_max_m)
+    saturated = ~np.isclose(l_cmd - l_prev, original, rtol=0.0, atol=1e-12) & ~slack
+    return l_cmd, saturated
+
+
+def test_the_compiled_limits_are_numpys_to_the_bit_nan_and_infinities_included():
+    sup, lim = _supervisor(step_max_m=0.002, travel_max_m=0.005)
+    rng = np.random.default_rng(3)
+    specials = np.array([np.nan, np.inf, -np.inf, 0.0, -0.0, lim.tau_min_N, lim.tau_warn_N, lim.tau_max_N])
+    for _ in range(300):
+        l_prev = rng.uniform(-0.006, 0.006, 4)
+        l_proposed = l_prev + rng.normal(0.0, 0.002, 4)
+        tau = rng.uniform(-1.0, 140.0, 4)
+        for arr in (l_prev, l_proposed, tau):
+            hit = rng.random(4) < 0.1
+            arr[hit] = rng.choice(specials, hit.sum())
+        expected, expected_saturated = _limits_in_numpy(lim, sup.alpha, sup.pay_out_gain, l_prev, l_proposed, tau)
+        res = TensionSupervisor(lim, 4, alpha_m_per_N=0.001).apply(l_prev, l_proposed, tau)
+        np.testing.assert_array_equal(res.l_cmd, expected)  # NaN where numpy has NaN, the same bits elsewhere
+        assert np.array_equal(np.signbit(res.l_cmd), np.signbit(expected))
+        np.testing.assert_array_equal(res.saturated, expected_saturated)
+
+
 def test_a_tendon_without_tension_that_the_model_has_stretched_is_reported_broken():
     sup, lim = _supervisor(broken_after_m=0.01)
     l = np.zeros(4)
@@ -269,6 +303,67 @@ def _kick(bypass_deg: float, jump_deg: float) -> float:
     """Tendon length change (m) in the cycle after segment 1 jumps ``jump_deg`` from a held goal."""
     ctrl, l_cmd = _held(bypass_deg)
     return float(np.abs(ctrl.update(_moved(jump_deg), _HELD_Q, l_cmd, _TENSIONS, 0.02) - l_cmd).max())
+
+
+def _feedback_in_numpy(c, state, error, k_d, saturated, dt, limit):
+    """The improved law's feedback as numpy array operations, as it was before it was compiled (the reference
+    its compiled loop must match bit for bit). ``state``: dict of error_f, error_prev, rate_f (None at first)
+    and integral, updated."""
+    if state["error_f"] is None or c.error_filter_s <= 0.0:
+        state["error_f"] = error.copy()
+    else:
+        state["error_f"] = state["error_f"] + (dt / (c.error_filter_s + dt)) * (error - state["error_f"])
+        if c.error_bypass_deg > 0.0:
+            jump = (np.linalg.norm((error - state["error_f"]).reshape(-1, 2), axis=1)
+                    > math.radians(c.error_bypass_deg)).repeat(2)
+            state["error_f"][jump] = error[jump]
+    e = state["error_f"]
+    band = math.radians(c.integral_deadband_deg) * np.clip(np.linalg.norm(k_d, axis=1) / math.radians(20.0), 0.1, 1.0)
+    seg = np.linalg.norm(e.reshape(-1, 2), axis=1)
+    scale = (np.clip(seg - band, 0.0, math.radians(c.integral_zone_deg)) / np.maximum(seg, 1e-12)).repeat(2)
+    scale[saturated.repeat(2)] = 0.0
+    state["integral"] = state["integral"] + c.ki_per_s * dt * e * scale
+    per = state["integral"].reshape(-1, 2)
+    norms = np.linalg.norm(per, axis=1)
+    over = norms > limit
+    per[over] *= (limit / norms[over])[:, None]
+    prev = e.copy() if state["error_prev"] is None else state["error_prev"]
+    rate_now = (e - prev) / dt
+    state["error_prev"] = e.copy()
+    if state["rate_f"] is None or c.error_filter_s <= 0.0:
+        state["rate_f"] = rate_now
+    else:
+        state["rate_f"] = state["rate_f"] + (dt / (c.error_filter_s + dt)) * (rate_now - state["rate_f"])
+    return c.kp * e + c.kd_s * state["rate_f"] + state["integral"]
+
+
+@pytest.mark.parametrize("bypass_deg", [0.0, 2.0])
+def test_the_compiled_feedback_is_numpys_to_the_bit(bypass_deg):
+    from topside.controllers import _pid_step
+
+    c = TopsideConfig().control.__class__(error_bypass_deg=bypass_deg)
+    rng = np.random.default_rng(4)
+    n, dt, limit = 3, 0.02, math.radians(c.integral_limit_deg)
+    state = {"error_f": None, "error_prev": None, "rate_f": None, "integral": np.zeros(2 * n)}
+    compiled = [np.empty(2 * n) for _ in range(3)] + [np.zeros(2 * n)]
+    started = False
+    for step in range(400):
+        k_d = rng.normal(0.0, 0.3, (n, 2)) * (rng.random((n, 1)) < 0.8)
+        error = rng.normal(0.0, 0.05 if step % 50 else 0.5, 2 * n)
+        if step in (300, 301):
+            error[1] = np.nan
+        saturated = rng.random(n) < 0.1
+        expected = _feedback_in_numpy(c, state, error, k_d, saturated, dt, limit)
+        got = _pid_step(error, k_d, *compiled, started, saturated, dt, c.error_filter_s,
+                        math.radians(c.error_bypass_deg), math.radians(c.integral_deadband_deg),
+                        math.radians(c.integral_zone_deg), c.ki_per_s, c.kp, c.kd_s, limit)
+        np.testing.assert_array_equal(got, expected, err_msg=f"step {step}")
+        np.testing.assert_array_equal(compiled[3], state["integral"])
+        started = True
+        if step == 302:  # a NaN poisons the filters, as in numpy: start again, as the law's reset does
+            state = {"error_f": None, "error_prev": None, "rate_f": None, "integral": np.zeros(2 * n)}
+            compiled[3][:] = 0.0
+            started = False
 
 
 def test_improved_error_jump_past_the_bypass_is_acted_on_at_once():

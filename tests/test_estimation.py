@@ -282,6 +282,27 @@ def test_a_base_heading_error_found_after_the_zero_leaves_no_turn_in_the_bends_o
     np.testing.assert_allclose(back.estimate_kappa(turned_tips, base_imu_wxyz=turned_base), to_kappa(q), atol=1e-6)
 
 
+def test_the_base_reading_kept_from_the_last_call_follows_a_new_compass_fit():
+    # The base IMU's reading is worked out once per cycle and kept (the estimate, the law's gravity, the load
+    # observer and the shape estimate all ask for it). A heading error fitted in between, changed in place or
+    # replaced, must be taken out of the next answer, as a fresh estimator would.
+    rng = np.random.default_rng(24)
+    base_world, base_imu, at_zero, tips = _heading_scene(rng, 0.0)
+    q = np.radians([[-90.0, 40.0], [30.0, 25.0], [150.0, 35.0]])
+    est = Estimator(PAPER, base_quat_wxyz=base_world)
+    est.zero(at_zero, base_imu_wxyz=base_imu)
+    before = est.estimate_kappa(tips(q), base_imu_wxyz=base_imu)
+    np.testing.assert_allclose(est.estimate_kappa(tips(q), base_imu_wxyz=base_imu), before, atol=0.0)
+    est.base_heading_error[:] = np.radians([2.3, 1.9])  # in place
+    fresh = Estimator(PAPER, base_quat_wxyz=base_world)
+    fresh.zero(at_zero, base_imu_wxyz=base_imu)
+    fresh.base_heading_error = np.radians([2.3, 1.9])
+    after = est.estimate_kappa(tips(q), base_imu_wxyz=base_imu)
+    assert np.max(np.abs(after - before)) > math.radians(0.5)
+    np.testing.assert_allclose(after, fresh.estimate_kappa(tips(q), base_imu_wxyz=base_imu), atol=1e-15)
+    np.testing.assert_allclose(est.gravity_in_base(base_imu), fresh.gravity_in_base(base_imu), atol=1e-15)
+
+
 def test_mounts_far_apart_in_yaw_fix_no_common_offset():
     """Holsters 3, 5 and 6 deg off the drawing (the hard plant's): their mean would read as heading, so the
     zero keeps everything in the mountings, as without a drawing, and says why."""

@@ -235,8 +235,8 @@ def test_paper_geometry_and_config_errors(tmp_path):
         geom.frames(np.zeros((2, 2)))
 
 
-def test_numpy_and_plain_float_paths_agree():
-    from pcc.geometry import _tip_and_jacobian_scalar, chain
+def test_numpy_and_compiled_paths_agree():
+    from pcc.geometry import chain
 
     rng = np.random.default_rng(5)
     for q in _configs_for_fd(rng, 3):
@@ -247,7 +247,7 @@ def test_numpy_and_plain_float_paths_agree():
         np.testing.assert_allclose(frames[:, :3, :3], rot_0, atol=1e-15)
         np.testing.assert_allclose(frames[:, :3, 3], pos_0, atol=1e-15)
         tip_np, jac_np = PAPER._tip_position_and_jacobian_kappa_numpy(k)
-        tip_s, jac_s = _tip_and_jacobian_scalar(k[:, 0].tolist(), k[:, 1].tolist(), [1 / 3] * 3)
+        tip_s, jac_s = PAPER.tip_position_and_jacobian_kappa(k)
         np.testing.assert_allclose(tip_s, tip_np, atol=1e-15)
         np.testing.assert_allclose(jac_s, jac_np, atol=1e-15)
 

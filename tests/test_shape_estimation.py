@@ -46,7 +46,7 @@ def test_rod_estimate_recovers_a_sagging_non_pcc_arm_from_imu_data():
     model = ArmModel.from_config(config)
     rod = ShapeEstimator(geometry, model)
     k = np.radians([[25.0, 5.0], [-10.0, 20.0], [15.0, -5.0]])
-    delta = rod.gradients(k.tolist(), GRAVITY, geometry.frames_kappa(k).tolist())
+    delta = rod.gradients(k, GRAVITY, geometry.frames_kappa(k))
     assert np.max(np.abs(delta)) > math.radians(8.0)  # a clearly non-PCC shape
     frames = _fine_rod(geometry, geometry.segment_lengths_m, k, delta)
     truth_tip = frames[-1, :3, 3]
@@ -64,6 +64,10 @@ def test_rod_estimate_recovers_a_sagging_non_pcc_arm_from_imu_data():
     assert np.all(sigma > 0.0) and sigma.max() < 0.02
     assert rod.backbone_xyz_m.shape == (7, 3)
     np.testing.assert_allclose(rod.backbone_xyz_m[-1], rod.tip_xyz_m)
+    # Every backbone point, each segment's middle as well as its end, is the rod's (the middles once took the
+    # x of the shift of the segments below them for all three axes: 10 and 21 mm off here).
+    truth = frames[::100, :3, 3]
+    assert np.max(np.linalg.norm(rod.backbone_xyz_m - truth, axis=1)) < 0.003
 
 
 @pytest.mark.parametrize("rod_prior", [True, False])
@@ -79,7 +83,7 @@ def test_imus_short_of_the_segment_ends_shift_each_segments_bend_and_add_the_tip
     k = np.radians([[0.0, -40.0], [-25.0, -20.0], [10.0, -8.0]])
     prior = ShapeEstimator(ArmGeometry(3, arcs, geometry.tendons_per_segment, geometry.tendon_angles_rad,
                                        geometry.tendon_radius_m), model, rod=rod_prior)
-    delta = prior.gradients(k.tolist(), GRAVITY, prior.geometry.frames_kappa(k).tolist())
+    delta = prior.gradients(k, GRAVITY, prior.geometry.frames_kappa(k))
     pieces = 200
     frames = _fine_rod(geometry, arcs, k, delta, offset, pieces)
     truth_tip = frames[-1, :3, 3]

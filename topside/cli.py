@@ -108,13 +108,13 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def _steady_runtime(rt_priority: int) -> None:
     """Keep the control loop's period steady: move everything allocated at start-up out of the garbage
-    collector's reach (fewer, shorter collections), and with ``--rt-priority`` run under SCHED_FIFO so other
-    processes on the PC cannot delay a cycle (needs CAP_SYS_NICE: systemd ``CPUSchedulingPolicy=fifo``)."""
-    import gc
+    collector's reach (:func:`topside.runner.freeze_heap`), and with ``--rt-priority`` run under SCHED_FIFO so
+    other processes on the PC cannot delay a cycle (needs CAP_SYS_NICE: systemd ``CPUSchedulingPolicy=fifo``)."""
     import os
 
-    gc.collect()
-    gc.freeze()
+    from topside.runner import freeze_heap
+
+    freeze_heap()
     if rt_priority:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))

@@ -19,10 +19,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from pcc.geometry import ArmGeometry, to_kappa
 from topside.config import ControlConfig, LimitsConfig, NominalModelConfig
-from topside.small_arrays import clip, row_norms
+from topside.small_arrays import clip
 
 WEIGHT_BEND_STALE = 1e-3
 """The tip-weight mode's bend pattern is recomputed when the goal (rad) or the unit gravity moves this far."""
@@ -190,14 +191,9 @@ class ImprovedController(Controller):
         rate = math.radians(self.control.reference_rate_deg_s)
         if self._k_ref is None or rate <= 0.0:
             self._k_ref = k.copy() if rate > 0.0 else k_goal.copy()
-        step = k_goal - self._k_ref
-        norms = row_norms(step)
-        limit = rate * dt_s
-        scale = np.where(norms > limit, limit / np.maximum(norms, 1e-12), 1.0)
-        self._k_ref = self._k_ref + step * scale[:, None]
+        self._k_ref, reached = _ramp(np.ascontiguousarray(k_goal), self._k_ref, rate * dt_s)
         if self.control.tip_weight_filter_s > 0.0:  # whether the goal is held: the tip-weight mode's gate
-            self._goal_held = bool(np.all(norms <= limit)) and self._k_goal is not None and np.array_equal(
-                k_goal, self._k_goal)
+            self._goal_held = reached and self._k_goal is not None and np.array_equal(k_goal, self._k_goal)
             self._k_goal = k_goal.copy()
         return self._k_ref
 
@@ -279,66 +275,149 @@ class ImprovedController(Controller):
         k = to_kappa(q)
         k_d = self._reference(to_kappa(q_d), k, dt_s)
         error = (k_d - k).reshape(-1)
-        raw_error = error  # the tip-weight mode's input: its integral filters the IMU noise itself
-        # Low-pass the error (IMU noise would otherwise shake the arm through the P term), and integrate only
-        # outside a small band: inside it, the arm's stiction holds it and integrating noise makes it hunt.
-        if self._error_f is None or c.error_filter_s <= 0.0:
-            self._error_f = error.copy()
+        if c.tip_weight_filter_s > 0.0:  # its input is the raw error: its integral filters the IMU noise itself
+            self._tip_weight(k_d, self._goal_held, error, dt_s)
+        if self._error_f is None:
+            self._error_f, self._error_prev, self._rate_f = (np.empty_like(error) for _ in range(3))
+            started = False
         else:
-            self._error_f += (dt_s / (c.error_filter_s + dt_s)) * (error - self._error_f)
-            if c.error_bypass_deg > 0.0:
-                jump = row_norms((error - self._error_f).reshape(-1, 2)) > math.radians(c.error_bypass_deg)
-                self._error_f[jump.repeat(2)] = error[jump.repeat(2)]
-        error = self._error_f
-        # The dead band shrinks for a gently bent segment (theta_d below 20 deg): there a curvature error is a
-        # large phi error, and such a segment carries little tendon load, so little stiction to hunt on. Down to a
-        # tenth at 2 deg and below: at theta_d = 5 deg a quarter of the band (0.04 deg) still held the PCC twin's
-        # arm stuck 0.06-0.11 deg off, 0.74 deg of phi (docs/EXPERIMENTS.md).
-        theta_d = row_norms(k_d)
-        band = math.radians(c.integral_deadband_deg) * clip(theta_d / math.radians(20.0), 0.1, 1.0)
-        seg_err = row_norms(error.reshape(-1, 2))
-        # The integrator's input saturates at integral_zone: a large error (the servos still slewing to a new
-        # goal) is the feed-forward's and the P term's job, and integrating all of it would wind up and
-        # overshoot; a lasting one (a payload) is still integrated away, at a bounded rate.
-        zone = math.radians(c.integral_zone_deg)
-        scale = (clip(seg_err - band, 0.0, zone) / np.maximum(seg_err, 1e-12)).repeat(2)
-        # Anti-windup on saturation: a segment whose tendons a limit cut last cycle integrates no further.
-        scale[self.saturated.reshape(self.geometry.n_segments, -1).any(axis=1).repeat(2)] = 0.0
-        self._integral_k += c.ki_per_s * dt_s * error * scale
-        if c.tip_weight_filter_s > 0.0:
-            self._tip_weight(k_d, self._goal_held, raw_error, dt_s)
-        # Anti-windup: bound each segment's integral curvature vector.
-        per_seg = self._integral_k.reshape(-1, 2)
-        norms = row_norms(per_seg)
-        over = norms > self._integral_limit_k
-        if np.any(over):
-            per_seg[over] *= (self._integral_limit_k / norms[over])[:, None]
-        # Derivative of the (filtered) error: a segment that breaks away from stiction and slides is braked
-        # before it overshoots (stick-slip jumps otherwise reach (1 - kinetic ratio) x the dead band).
-        if self._error_prev is None:
-            self._error_prev = error.copy()
-        rate_now = (error - self._error_prev) / dt_s
-        self._error_prev = error.copy()
-        # The rate is low-passed again (same time constant): a slide lasts a few hundred ms, IMU noise does not.
-        if self._rate_f is None or c.error_filter_s <= 0.0:
-            self._rate_f = rate_now
-        else:
-            self._rate_f += (dt_s / (c.error_filter_s + dt_s)) * (rate_now - self._rate_f)
-        rate = self._rate_f
-        command = self.feed_forward(k_d) + self._a @ (c.kp * error + c.kd_s * rate + self._integral_k)
+            started = True
+        saturated = self.saturated.reshape(self.geometry.n_segments, -1).any(axis=1)
+        pid = _pid_step(error, k_d, self._error_f, self._error_prev, self._rate_f, self._integral_k, started,
+                        saturated, dt_s, c.error_filter_s, math.radians(c.error_bypass_deg),
+                        math.radians(c.integral_deadband_deg), math.radians(c.integral_zone_deg), c.ki_per_s, c.kp,
+                        c.kd_s, self._integral_limit_k)
+        command = self.feed_forward(k_d) + self._a @ pid
         # Pretension shifting: shorten a segment's tendons together until its least-loaded one carries
         # the target; lengthen them together if its most-loaded one nears tau_max.
         n_t = self.geometry.tendons_per_segment
-        t = np.asarray(tensions_N, dtype=float).reshape(-1, n_t)
-        target = c.pretension_N + self.extra_pretension_N
-        shift = c.pretension_gain_m_per_N_s * dt_s * (target - t.min(axis=1))
-        near_max = t.max(axis=1) > self.limits.tau_warn_N
-        shift = np.where(near_max, -abs(c.pretension_gain_m_per_N_s * dt_s * 2.0), shift)
-        self._common_m = clip(self._common_m + shift, -self.limits.travel_max_m, self.limits.travel_max_m)
+        t = np.ascontiguousarray(tensions_N, dtype=float).reshape(-1, n_t)
+        _shift_common(self._common_m, t, c.pretension_N + self.extra_pretension_N, c.pretension_gain_m_per_N_s * dt_s,
+                      self.limits.tau_warn_N, self.limits.travel_max_m)
         pattern = np.minimum(t, np.roll(t, n_t // 2, axis=1)) if self._least else t
         self._balance_m += c.pretension_gain_m_per_N_s * dt_s * (pattern @ self._balance.T)
         clip(self._balance_m, -self.limits.travel_max_m, self.limits.travel_max_m, out=self._balance_m)
         return command - np.repeat(self._common_m, n_t) + self._balance_m.reshape(-1)
+
+
+@njit(cache=True)
+def _pid_step(error: np.ndarray, k_d: np.ndarray, error_f: np.ndarray, error_prev: np.ndarray, rate_f: np.ndarray,
+              integral: np.ndarray, started: bool, saturated: np.ndarray, dt_s: float, filter_s: float,
+              bypass_rad: float, deadband_rad: float, zone_rad: float, ki_per_s: float, kp: float, kd_s: float,
+              integral_limit: float) -> np.ndarray:
+    """The improved law's feedback on the curvature error ``error`` (2n,) toward the reference ``k_d`` (n, 2):
+    ``kp e_f + kd_s rate + I`` (2n,), its states (``error_f``, ``error_prev``, ``rate_f``: the filtered error, its
+    last value and its filtered rate; ``integral``) updated in place, ``started`` False on the first cycle after
+    a reset (the states are then set from this cycle). ``saturated`` (n,): the segments a limit cut last cycle.
+    Compiled (numba, cached next to this file); numpy's bits (``row_norms``, ``clip``: NaN passes through)."""
+    n = k_d.shape[0]
+    # Low-pass the error (IMU noise would otherwise shake the arm through the P term), and integrate only
+    # outside a small band: inside it, the arm's stiction holds it and integrating noise makes it hunt.
+    if not started or filter_s <= 0.0:
+        error_f[:] = error
+    else:
+        gain = dt_s / (filter_s + dt_s)
+        for j in range(2 * n):
+            error_f[j] += gain * (error[j] - error_f[j])
+        if bypass_rad > 0.0:
+            for i in range(n):
+                ex, ey = error[2 * i] - error_f[2 * i], error[2 * i + 1] - error_f[2 * i + 1]
+                if math.sqrt(ex * ex + ey * ey) > bypass_rad:
+                    error_f[2 * i], error_f[2 * i + 1] = error[2 * i], error[2 * i + 1]
+    twenty_deg = math.radians(20.0)
+    for i in range(n):
+        # The dead band shrinks for a gently bent segment (theta_d below 20 deg): there a curvature error is a
+        # large phi error, and such a segment carries little tendon load, so little stiction to hunt on. Down to
+        # a tenth at 2 deg and below: at theta_d = 5 deg a quarter of the band (0.04 deg) still held the PCC
+        # twin's arm stuck 0.06-0.11 deg off, 0.74 deg of phi (docs/EXPERIMENTS.md).
+        theta_d = math.sqrt(k_d[i, 0] * k_d[i, 0] + k_d[i, 1] * k_d[i, 1])
+        band = deadband_rad * _clip(theta_d / twenty_deg, 0.1, 1.0)
+        ex, ey = error_f[2 * i], error_f[2 * i + 1]
+        seg_err = math.sqrt(ex * ex + ey * ey)
+        # The integrator's input saturates at integral_zone: a large error (the servos still slewing to a new
+        # goal) is the feed-forward's and the P term's job, and integrating all of it would wind up and
+        # overshoot; a lasting one (a payload) is still integrated away, at a bounded rate. Anti-windup on
+        # saturation: a segment whose tendons a limit cut last cycle integrates no further.
+        scale = 0.0 if saturated[i] else _clip(seg_err - band, 0.0, zone_rad) / _at_least(seg_err, 1e-12)
+        integral[2 * i] += ki_per_s * dt_s * ex * scale
+        integral[2 * i + 1] += ki_per_s * dt_s * ey * scale
+        # Anti-windup: bound each segment's integral curvature vector.
+        norm = math.sqrt(integral[2 * i] * integral[2 * i] + integral[2 * i + 1] * integral[2 * i + 1])
+        if norm > integral_limit:
+            integral[2 * i] *= integral_limit / norm
+            integral[2 * i + 1] *= integral_limit / norm
+    # Derivative of the (filtered) error: a segment that breaks away from stiction and slides is braked before
+    # it overshoots (stick-slip jumps otherwise reach (1 - kinetic ratio) x the dead band). The rate is
+    # low-passed again (same time constant): a slide lasts a few hundred ms, IMU noise does not.
+    out = np.empty(2 * n)
+    gain = dt_s / (filter_s + dt_s)
+    for j in range(2 * n):
+        rate_now = (error_f[j] - (error_prev[j] if started else error_f[j])) / dt_s
+        error_prev[j] = error_f[j]
+        if not started or filter_s <= 0.0:
+            rate_f[j] = rate_now
+        else:
+            rate_f[j] += gain * (rate_now - rate_f[j])
+        out[j] = kp * error_f[j] + kd_s * rate_f[j] + integral[j]
+    return out
+
+
+@njit(cache=True)
+def _ramp(k_goal: np.ndarray, k_ref: np.ndarray, limit: float) -> tuple[np.ndarray, bool]:
+    """``k_ref`` (n, 2) moved toward ``k_goal`` by at most ``limit`` per segment (its curvature vector's norm),
+    and whether every segment has reached it. NaN passes through (a NaN step is taken whole)."""
+    out = np.empty_like(k_ref)
+    reached = True
+    for i in range(k_ref.shape[0]):
+        sx, sy = k_goal[i, 0] - k_ref[i, 0], k_goal[i, 1] - k_ref[i, 1]
+        norm = math.sqrt(sx * sx + sy * sy)
+        scale = limit / _at_least(norm, 1e-12) if norm > limit else 1.0
+        reached = reached and norm <= limit
+        out[i, 0], out[i, 1] = k_ref[i, 0] + sx * scale, k_ref[i, 1] + sy * scale
+    return out, reached
+
+
+@njit(cache=True)
+def _shift_common(common: np.ndarray, tensions: np.ndarray, target: np.ndarray, step_per_N: float, tau_warn: float,
+                  travel_max: float) -> None:
+    """The pretension shift of each segment's common mode (in place): by ``step_per_N`` per newton its
+    least-loaded tendon is short of ``target``, or back by twice ``step_per_N`` (1 N's worth) while its
+    most-loaded one is above ``tau_warn``; within +-``travel_max``. ``tensions`` (n, n_t)."""
+    for i in range(tensions.shape[0]):
+        least = most = tensions[i, 0]
+        for j in range(1, tensions.shape[1]):
+            least = _minimum(least, tensions[i, j])
+            most = _maximum(most, tensions[i, j])
+        shift = -abs(step_per_N * 2.0) if most > tau_warn else step_per_N * (target[i] - least)
+        common[i] = _clip(common[i] + shift, -travel_max, travel_max)
+
+
+@njit(cache=True)
+def _minimum(a: float, b: float) -> float:
+    """``np.minimum`` (and ``min`` along an axis) of two floats: NaN if either is."""
+    if a != a or b != b:
+        return math.nan
+    return a if a <= b else b
+
+
+@njit(cache=True)
+def _maximum(a: float, b: float) -> float:
+    """``np.maximum`` of two floats: NaN if either is."""
+    if a != a or b != b:
+        return math.nan
+    return a if a >= b else b
+
+
+@njit(cache=True)
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``np.clip`` of one float (NaN passes through)."""
+    return lo if x < lo else (hi if x > hi else x)
+
+
+@njit(cache=True)
+def _at_least(x: float, lo: float) -> float:
+    """``np.maximum(x, lo)`` of one float (NaN passes through)."""
+    return lo if x < lo else x
 
 
 CONTROLLERS = {"paper": PaperController, "improved": ImprovedController}

@@ -157,6 +157,7 @@ class Estimator:
         self.base_heading_error = np.zeros(2)
         """The base IMU's ``(a, b)``, the same way (its heading moves only as the vehicle turns or the fused heading
         drifts, and then its error moves every estimate; fitted by ``topside calibrate``'s compass swing)."""
+        self._base_cache: tuple | None = None
         self.k_zero = np.zeros((self._n, 2))
         """The configuration the arm was taken to be in when zeroed (curvature vectors, (n, 2))."""
         if mount_yaw_rad is None:
@@ -273,8 +274,16 @@ class Estimator:
             return self._base
         if self._base_mounting is None:
             raise EstimationError("base_imu_wxyz given but the estimator was zeroed without a base IMU")
+        # A cycle asks several times for the same reading (the estimate, the gravity of the law, the load
+        # observer and the shape estimate): the last answer is kept, keyed on all it depends on.
+        key = (np.asarray(base_imu_wxyz, dtype=float).tobytes(), self._base_mounting,
+               self.base_heading_error.tobytes())
+        if self._base_cache is not None and self._base_cache[0] == key:
+            return self._base_cache[1]
         (measured,) = self._validated([base_imu_wxyz], names=["base IMU"])
-        return _mul_conj(self._base_corrected(measured), self._base_mounting)
+        base = _mul_conj(self._base_corrected(measured), self._base_mounting)
+        self._base_cache = (key, base)
+        return base
 
     def zero(self, quats: Any, base_imu_wxyz: Any = None, k_at_zero: Any = None) -> None:
         """Record each IMU's mounting rotation ``M_k = (R_wb R_0k(k_at_zero))^T R_meas_k``: with the arm

@@ -44,6 +44,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from pcc.geometry import ArmGeometry, to_kappa
 from topside.config import LoadConfig, NominalModelConfig
@@ -136,13 +137,7 @@ class LoadObserver:
         self.feedforward_weight_N = max(w_fast, 0.0) * self.config.feedforward_gain if held else 0.0
         e.payload_kg = max(w_slow, 0.0) / (G_M_S2 * self._buoyancy)
         e.disturbance_Nm = self._slow - w_slow * s
-        # The direction: the weight along gravity plus a ridge fit of what is left, so that friction in the
-        # directions the tip Jacobian barely sees does not swing it.
-        normal = jac @ jac.T
-        ridge = RIDGE_N * float(np.linalg.eigvalsh(normal)[-1])  # the largest squared singular value of J_tip
-        force = w_slow * self.gravity + np.linalg.solve(normal + ridge * np.eye(3), jac @ e.disturbance_Nm)
-        norm = float(np.linalg.norm(force))
-        e.direction = force / norm if norm > 1e-9 else np.zeros(3)
+        e.direction = _tip_force_direction(jac, self.gravity, w_slow, e.disturbance_Nm)
         if not settling:
             self._events(now_s)
         return self.feedforward_weight_N * self.gravity
@@ -191,6 +186,18 @@ class LoadObserver:
         e = self.estimate
         return {"payload_kg": float(e.payload_kg), "payload_dir": e.direction.tolist(),
                 "load_Nm": e.disturbance_Nm.tolist()}
+
+
+@njit(cache=True)
+def _tip_force_direction(jac: np.ndarray, gravity: np.ndarray, weight_N: float, rest_Nm: np.ndarray) -> np.ndarray:
+    """The unit direction of the tip force (zeros if there is none): the weight along gravity plus a ridge fit
+    of what is left, so that friction in the directions the tip Jacobian barely sees does not swing it
+    (compiled: numba, cached next to this file)."""
+    normal = jac @ jac.T
+    ridge = RIDGE_N * np.linalg.eigvalsh(normal)[-1]  # the largest squared singular value of J_tip
+    force = weight_N * gravity + np.linalg.solve(normal + ridge * np.eye(3), jac @ rest_Nm)
+    norm = np.sqrt(force[0] * force[0] + force[1] * force[1] + force[2] * force[2])
+    return force / norm if norm > 1e-9 else np.zeros(3)
 
 
 def _lowpass(state: np.ndarray | None, x: np.ndarray, dt_s: float, tau_s: float) -> np.ndarray:

@@ -15,6 +15,7 @@ deadline unless it also shows in the counts above.
 
 from __future__ import annotations
 
+import gc
 import logging
 import threading
 import time
@@ -22,6 +23,15 @@ import time
 import numpy as np
 
 log = logging.getLogger(__name__)
+
+
+def freeze_heap() -> None:
+    """Move everything allocated so far (the modules, numba's compiled kernels, the node) out of the garbage
+    collector's reach: its collections then scan only what the cycles allocate. Without it, a full collection
+    over the start-up heap lands in a cycle now and then (the bench's 3-segment cycle p99 540-780 us for a p50
+    of 415, 503-519 with it). Call it once the node is built and started."""
+    gc.collect()
+    gc.freeze()
 
 
 class TopsideRunner:

@@ -31,6 +31,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from pcc.arcs import arc_coefficients_scalar
 from pcc.geometry import ArmGeometry
@@ -129,7 +130,9 @@ def sag(geometry: ArmGeometry, model: ArmModel, gravity_base: np.ndarray, tensio
 _GAUSS = (0.5 - 0.5 / math.sqrt(3.0), 0.5 + 0.5 / math.sqrt(3.0))
 
 
-def _arc(kx: float, ky: float, length: float) -> tuple[tuple, tuple]:
+# The per-cycle path below is compiled (numba, cached next to this file after the first call).
+@njit(cache=True)
+def _arc(kx: float, ky: float, length: float) -> tuple:
     """Local rotation (9 floats) and tip (3 floats) of an arc of curvature vector ``(kx, ky)``, length ``length``."""
     a, b, _, _, _ = arc_coefficients_scalar(kx * kx + ky * ky)
     rot = (1.0 - b * kx * kx, -b * kx * ky, a * kx, -b * kx * ky, 1.0 - b * ky * ky, a * ky, -a * kx, -a * ky,
@@ -137,6 +140,7 @@ def _arc(kx: float, ky: float, length: float) -> tuple[tuple, tuple]:
     return rot, (length * b * kx, length * b * ky, length * a)
 
 
+@njit(cache=True)
 def _shift(kx: float, ky: float, dx: float, dy: float, length: float, upto: float) -> tuple[float, float, float]:
     """First-order displacement (segment base frame) of the point at fraction ``upto`` of a PCC segment when its
     curvature vector becomes ``k + (f - 1/2) Delta`` along it: ``int_0^upto omega(f) x (p(upto) - p(f)) L df``,
@@ -153,6 +157,83 @@ def _shift(kx: float, ky: float, dx: float, dy: float, length: float, upto: floa
         sy += 0.5 * upto * (wz * rx - wx * rz)
         sz += 0.5 * upto * (wx * ry - wy * rx)
     return sx, sy, sz
+
+
+@njit(cache=True)
+def _gradients(k: np.ndarray, gravity: np.ndarray, frames: np.ndarray, lengths: np.ndarray, stiffness: np.ndarray,
+               weights: np.ndarray, payload: float) -> np.ndarray:
+    """``Delta`` (n, 2) of the rod prior (ShapeEstimator.gradients) at ``k`` (n, 2), its frames (n+1, 4, 4)."""
+    n = k.shape[0]
+    out = np.zeros((n, 2))
+    gx, gy, gz = gravity[0], gravity[1], gravity[2]
+    distal = payload
+    for i in range(n - 1, -1, -1):
+        load = distal + 0.5 * weights[i]
+        distal += weights[i]
+        r0 = frames[i]
+        # gravity in the segment's base frame, then in the frame at its middle
+        bx = r0[0, 0] * gx + r0[1, 0] * gy + r0[2, 0] * gz
+        by = r0[0, 1] * gx + r0[1, 1] * gy + r0[2, 1] * gz
+        bz = r0[0, 2] * gx + r0[1, 2] * gy + r0[2, 2] * gz
+        m, _ = _arc(0.5 * k[i, 0], 0.5 * k[i, 1], 0.0)
+        fx = load * (m[0] * bx + m[3] * by + m[6] * bz)
+        fy = load * (m[1] * bx + m[4] * by + m[7] * bz)
+        out[i, 0] = -lengths[i] * fx / stiffness[i]
+        out[i, 1] = -lengths[i] * fy / stiffness[i]
+    return out
+
+
+@njit(cache=True)
+def _backbone(k: np.ndarray, delta: np.ndarray, frames: np.ndarray, lengths: np.ndarray, rod: bool,
+              tip_bead_m: float) -> np.ndarray:
+    """The backbone (2 n + 1, 3): the PCC one of ``k`` (n, 2) and its frames (n+1, 4, 4) shifted to first order
+    in ``delta`` (:func:`_shift`), the last IMU's bead (``tip_bead_m``) straight to the tip."""
+    n = k.shape[0]
+    pts = np.zeros((2 * n + 1, 3))
+    cx = cy = cz = 0.0
+    for i in range(n):
+        r0 = frames[i]
+        kx, ky, length = k[i, 0], k[i, 1], lengths[i]
+        dx, dy = delta[i, 0], delta[i, 1]
+        _, mid = _arc(0.5 * kx, 0.5 * ky, 0.5 * length)
+        sm = se = (0.0, 0.0, 0.0)
+        if rod and (dx != 0.0 or dy != 0.0):
+            sm = _shift(kx, ky, dx, dy, length, 0.5)
+            se = _shift(kx, ky, dx, dy, length, 1.0)
+        px, py, pz = mid[0] + sm[0], mid[1] + sm[1], mid[2] + sm[2]
+        for j in range(3):
+            pts[2 * i + 1, j] = r0[j, 3] + (cx, cy, cz)[j] + r0[j, 0] * px + r0[j, 1] * py + r0[j, 2] * pz
+        cx += r0[0, 0] * se[0] + r0[0, 1] * se[1] + r0[0, 2] * se[2]
+        cy += r0[1, 0] * se[0] + r0[1, 1] * se[1] + r0[1, 2] * se[2]
+        cz += r0[2, 0] * se[0] + r0[2, 1] * se[1] + r0[2, 2] * se[2]
+        end = frames[i + 1]
+        pts[2 * i + 2, 0], pts[2 * i + 2, 1], pts[2 * i + 2, 2] = end[0, 3] + cx, end[1, 3] + cy, end[2, 3] + cz
+    if tip_bead_m:  # the last IMU's bead, straight along its axis
+        for j in range(3):
+            pts[2 * n, j] += tip_bead_m * frames[n, j, 2]
+    return pts
+
+
+@njit(cache=True)
+def _tip_covariance(jac: np.ndarray, var_k: float, delta: np.ndarray, frames: np.ndarray, lengths: np.ndarray,
+                    prior: float) -> np.ndarray:
+    """The tip's covariance (3, 3): the IMU noise ``var_k`` through the tip Jacobian ``jac`` (3, 2n), plus the
+    prior's uncertainty ``prior |Delta_i|`` through ``d tip / d Delta_i = (L_i / 12) R_{i-1}`` (its first two
+    columns; ``frames`` (n+1, 4, 4) the chain's)."""
+    cov = np.zeros((3, 3))
+    for a in range(3):
+        for c in range(3):
+            total = 0.0
+            for j in range(jac.shape[1]):
+                total += jac[a, j] * jac[c, j]
+            cov[a, c] = var_k * total
+    if prior > 0.0:
+        for i in range(delta.shape[0]):
+            spread = (prior * math.hypot(delta[i, 0], delta[i, 1]) * lengths[i] / 12.0) ** 2
+            for a in range(3):
+                for c in range(3):
+                    cov[a, c] += spread * (frames[i, a, 0] * frames[i, c, 0] + frames[i, a, 1] * frames[i, c, 1])
+    return cov
 
 
 class ShapeEstimator:
@@ -174,9 +255,9 @@ class ShapeEstimator:
         """Whether this estimate differs from the PCC arcs through the IMU configuration (rod prior or IMUs
         short of the segment ends): what task-space IK corrects for."""
         self._tip_bead_m = float(offsets[-1])  # the last IMU's bead, straight to the tip
-        self._lengths = self._arcs.segment_lengths_m.tolist()
-        self._k_seg = np.asarray(model.bending_stiffness_Nm_per_rad, dtype=float).tolist()
-        self._w = list(model.wet_weight_N)
+        self._lengths = np.array(self._arcs.segment_lengths_m, dtype=float)
+        self._k_seg = np.asarray(model.bending_stiffness_Nm_per_rad, dtype=float)
+        self._w = np.asarray(model.wet_weight_N, dtype=float)
         # Relative rotation of two IMUs: twice one IMU's per-axis variance (isotropic noise / sqrt 3).
         self._var_k = 2.0 * (math.radians(imu_noise_deg) ** 2) / 3.0
         self._prior = prior_uncertainty
@@ -187,71 +268,30 @@ class ShapeEstimator:
         self.valid = False
         self._updates = 0
 
-    def gradients(self, k: np.ndarray, gravity_base: np.ndarray, frames: list) -> np.ndarray:
-        """``Delta`` (n, 2): the change of each segment's curvature vector from its base to its tip.
-        ``frames`` is ``frames_kappa(k).tolist()``."""
-        n = self.geometry.n_segments
-        out = np.zeros((n, 2))
+    def gradients(self, k: np.ndarray, gravity_base: np.ndarray, frames: np.ndarray) -> np.ndarray:
+        """``Delta`` (n, 2): the change of each segment's curvature vector from its base to its tip, at ``k``
+        (n, 2) whose frames are ``frames`` (``frames_kappa(k)``)."""
         if not self.rod:
-            return out
-        gx, gy, gz = (float(v) for v in gravity_base)
-        distal = self.payload_N
-        for i in range(n - 1, -1, -1):
-            load = distal + 0.5 * self._w[i]
-            distal += self._w[i]
-            r0 = frames[i]
-            # gravity in the segment's base frame, then in the frame at its middle
-            bx = r0[0][0] * gx + r0[1][0] * gy + r0[2][0] * gz
-            by = r0[0][1] * gx + r0[1][1] * gy + r0[2][1] * gz
-            bz = r0[0][2] * gx + r0[1][2] * gy + r0[2][2] * gz
-            m, _ = _arc(0.5 * k[i][0], 0.5 * k[i][1], 0.0)
-            fx = load * (m[0] * bx + m[3] * by + m[6] * bz)
-            fy = load * (m[1] * bx + m[4] * by + m[7] * bz)
-            out[i, 0] = -self._lengths[i] * fx / self._k_seg[i]
-            out[i, 1] = -self._lengths[i] * fy / self._k_seg[i]
-        return out
+            return np.zeros((self.geometry.n_segments, 2))
+        return _gradients(np.ascontiguousarray(k, dtype=float), np.ascontiguousarray(gravity_base, dtype=float),
+                          frames, self._lengths, self._k_seg, self._w, float(self.payload_N))
 
     def update(self, k: np.ndarray, gravity_base: np.ndarray) -> None:
         """Estimate from the IMU configuration's curvature vectors ``k`` (n, 2) and the unit gravity in the base
         frame: the PCC backbone of the IMUs' arcs shifted to first order in ``Delta`` (:func:`_shift`), and
         the last IMU's bead straight to the tip."""
+        k = np.ascontiguousarray(k, dtype=float)
         frames = self._arcs.frames_kappa(k)
-        fl = frames.tolist()
-        kl = k.tolist()
-        delta = self.gradients(kl, gravity_base, fl)
-        cx = cy = cz = 0.0
-        pts = [(0.0, 0.0, 0.0)]
-        for i, length in enumerate(self._lengths):
-            r0 = fl[i]
-            kx, ky = kl[i]
-            dx, dy = float(delta[i, 0]), float(delta[i, 1])
-            _, mid = _arc(0.5 * kx, 0.5 * ky, 0.5 * length)
-            bent = self.rod and (dx != 0.0 or dy != 0.0)
-            sm = _shift(kx, ky, dx, dy, length, 0.5) if bent else (0.0, 0.0, 0.0)
-            se = _shift(kx, ky, dx, dy, length, 1.0) if bent else (0.0, 0.0, 0.0)
-            px, py, pz = mid[0] + sm[0], mid[1] + sm[1], mid[2] + sm[2]
-            pts.append(tuple(r0[j][3] + cx + r0[j][0] * px + r0[j][1] * py + r0[j][2] * pz for j in range(3)))
-            cx += r0[0][0] * se[0] + r0[0][1] * se[1] + r0[0][2] * se[2]
-            cy += r0[1][0] * se[0] + r0[1][1] * se[1] + r0[1][2] * se[2]
-            cz += r0[2][0] * se[0] + r0[2][1] * se[1] + r0[2][2] * se[2]
-            end = fl[i + 1]
-            pts.append((end[0][3] + cx, end[1][3] + cy, end[2][3] + cz))
-        if self._tip_bead_m:  # the last IMU's bead, straight along its axis
-            d, end = self._tip_bead_m, fl[-1]
-            pts[-1] = tuple(pts[-1][j] + d * end[j][2] for j in range(3))
-        self.backbone_xyz_m = np.array(pts)
+        delta = self.gradients(k, gravity_base, frames)
+        self.backbone_xyz_m = _backbone(k, delta, frames, self._lengths, self.rod, self._tip_bead_m)
         self.tip_xyz_m = self.backbone_xyz_m[-1].copy()
         self.delta = delta
         self._updates += 1
         if self._updates % COVARIANCE_EVERY != 1 and self.valid:
             return  # the covariance changes slowly: refreshed every COVARIANCE_EVERY updates
         _, jac = self._arcs.tip_position_and_jacobian_kappa(k)
-        cov = self._var_k * (jac @ jac.T)
-        if self.rod:
-            spread = (self._prior * np.hypot(delta[:, 0], delta[:, 1]) * self._arcs.segment_lengths_m / 12.0) ** 2
-            r = frames[:-1, :3, :2]
-            cov += np.einsum("i,iab,icb->ac", spread, r, r)
-        self.tip_cov_m2 = cov
+        self.tip_cov_m2 = _tip_covariance(jac, self._var_k, delta, frames, self._lengths,
+                                          self._prior if self.rod else 0.0)
         self.valid = True
 
     def correction_m(self, k: np.ndarray, gravity_base: np.ndarray) -> np.ndarray:

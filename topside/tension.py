@@ -17,12 +17,13 @@ Alarms are edge-triggered: each condition reports once when it starts and once w
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from topside.config import LimitsConfig
-from topside.small_arrays import clip
 
 
 @dataclass
@@ -86,26 +87,13 @@ class TensionSupervisor:
         configuration less the length the spool has paid out, where it is now) enables the broken-tendon
         check."""
         lim = self.limits
-        tau = np.asarray(tensions_N, dtype=float)
-        delta = np.subtract(l_proposed, l_prev, dtype=float)
-        original = delta.copy()
+        tau = np.ascontiguousarray(tensions_N, dtype=float)
+        l_prev = np.ascontiguousarray(l_prev, dtype=float)
+        l_cmd, saturated = _limited(l_prev, np.ascontiguousarray(l_proposed, dtype=float), tau, self.alpha,
+                                    self.pay_out_gain, lim.tau_min_N, lim.tau_warn_N, lim.tau_max_N, lim.step_max_m,
+                                    lim.travel_max_m)
         slack = tau < lim.tau_min_N
-        if slack.any():
-            delta[slack] -= self.alpha * (lim.tau_min_N - tau[slack])
-        high = tau >= lim.tau_warn_N
         over = tau > lim.tau_max_N
-        if high.any():
-            np.maximum(delta, 0.0, out=delta, where=high)
-        if over.any():
-            np.maximum(delta, self.pay_out_gain * (tau - lim.tau_max_N), out=delta, where=over)
-        clip(delta, -lim.step_max_m, lim.step_max_m, out=delta)
-        l_cmd = l_prev + delta
-        clip(l_cmd, -lim.travel_max_m, lim.travel_max_m, out=l_cmd)
-        diff = (l_cmd - l_prev) - original
-        if np.isfinite(diff).all():  # |a - b| <= atol, as np.isclose(rtol=0) computes it for finite values
-            saturated = ~(np.abs(diff) <= 1e-12) & ~slack
-        else:
-            saturated = ~np.isclose(l_cmd - l_prev, original, rtol=0.0, atol=1e-12) & ~slack
         events: list[tuple[str, str, str]] = []
         # Reported conditions clear only past a hysteresis band, so a tension hovering at a level does not
         # chatter events (the limits above act without hysteresis).
@@ -148,3 +136,48 @@ class TensionSupervisor:
         for i in np.flatnonzero(changed & state):
             events.append(("info", code + "_cleared", off_text(int(i))))
         state[:] = now
+
+@njit(cache=True)
+def _limited(l_prev: np.ndarray, l_proposed: np.ndarray, tau: np.ndarray, alpha: float, pay_out_gain: float,
+             tau_min: float, tau_warn: float, tau_max: float, step_max: float,
+             travel_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """Rules 1-3 of the module docstring per tendon: the command sent, and whether a limit changed it (not
+    counting the slack take-up). Compiled (numba, cached next to this file); numpy's bits (NaN passes through
+    ``np.maximum`` and the clips, as it did through them, and is never taken for unchanged)."""
+    n = l_prev.shape[0]
+    l_cmd = np.empty(n)
+    saturated = np.zeros(n, dtype=np.bool_)
+    for j in range(n):
+        original = l_proposed[j] - l_prev[j]
+        delta = original
+        slack = tau[j] < tau_min
+        if slack:
+            delta -= alpha * (tau_min - tau[j])
+        if tau[j] >= tau_warn:  # may not be shortened further
+            delta = _maximum(delta, 0.0)
+        if tau[j] > tau_max:  # paid out in proportion to the excess
+            delta = _maximum(delta, pay_out_gain * (tau[j] - tau_max))
+        delta = _clip(delta, -step_max, step_max)
+        l_cmd[j] = _clip(l_prev[j] + delta, -travel_max, travel_max)
+        step = l_cmd[j] - l_prev[j]
+        # np.isclose(step, original, rtol=0, atol=1e-12): |a - b| <= atol for finite values, equality otherwise
+        if math.isfinite(step) and math.isfinite(original):
+            unchanged = abs(step - original) <= 1e-12
+        else:
+            unchanged = step == original
+        saturated[j] = not unchanged and not slack
+    return l_cmd, saturated
+
+
+@njit(cache=True)
+def _maximum(a: float, b: float) -> float:
+    """``np.maximum`` of two floats: NaN if either is."""
+    if a != a or b != b:
+        return math.nan
+    return a if a >= b else b
+
+
+@njit(cache=True)
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``np.clip`` of one float (NaN passes through)."""
+    return lo if x < lo else (hi if x > hi else x)

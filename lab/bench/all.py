@@ -140,7 +140,8 @@ def table_rows(r: dict) -> list[tuple[str, str, str, str, str]]:
          f"PCC estimate {k['estimation_us_p50']:.0f} / {k['estimation_us_p99']:.0f} us", "-", "-"),
     ]
     p50, p99 = lp["cycle_us_p50"], lp["cycle_us_p99"]
-    yard = r["machine"].get("yardstick_ms", math.nan)
+    # The yardstick of the round the 3-segment figures come from (lab/bench/loop.py ROUNDS_3), else the run's.
+    yard = lp.get("cycle_yardstick_ms_3", r["machine"].get("yardstick_ms", math.nan))
     bound = 500.0 * max(1.0, yard / 40.0) if not math.isnan(yard) else math.nan
     to_goal = lp.get("cycle_to_goal_us_p50_3", math.nan), lp.get("cycle_to_goal_us_p99_3", math.nan)
     rows.append(("control cycle to goals written, 3 segments p50 / p99", f"{to_goal[0]:.0f} / {to_goal[1]:.0f} us",

@@ -63,6 +63,8 @@ def run(quick: bool = False, sim_seconds: float | None = None) -> dict:
     "rate_hz": 100, "sim_seconds": s}``."""
     if sim_seconds is None:
         sim_seconds = 5.0 if quick else 30.0
+    for model in ("pcc", "beads"):  # warm-up: numba's kernels load from their cache at first use (about 0.3 s)
+        realtime_factor(3, 0.2, model)
     before_ms = yardstick_s() * 1e3
     factors = {str(n): round(realtime_factor(n, sim_seconds), 1) for n in SEGMENTS}
     beads = {str(n): round(realtime_factor(n, sim_seconds, "beads"), 1) for n in SEGMENTS}

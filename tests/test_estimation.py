@@ -303,6 +303,24 @@ def test_the_base_reading_kept_from_the_last_call_follows_a_new_compass_fit():
     np.testing.assert_allclose(est.gravity_in_base(base_imu), fresh.gravity_in_base(base_imu), atol=1e-15)
 
 
+def test_the_compiled_estimate_is_the_plain_paths_to_the_bit(monkeypatch):
+    import topside.estimation as estimation
+
+    rng = np.random.default_rng(25)
+    est = Estimator(PAPER, base_quat_wxyz=_random_unit_quats(rng, 1)[0])
+    est.zero(_random_unit_quats(rng, 3), base_imu_wxyz=_random_unit_quats(rng, 1)[0])
+    est.heading_error = np.radians(rng.normal(0.0, 2.0, (3, 2)))
+    est.base_heading_error = np.radians([1.1, -0.7])
+    cases = [(_random_unit_quats(rng, 3) * rng.uniform(0.995, 1.005), _random_unit_quats(rng, 1)[0])
+             for _ in range(200)]
+    compiled = [est.estimate_kappa(q, base_imu_wxyz=b) for q, b in cases]
+    monkeypatch.setattr(estimation, "_estimate_compiled", lambda raw, *args: (np.zeros((len(raw), 2)), 0))
+    plain = [est.estimate_kappa(q, base_imu_wxyz=b) for q, b in cases]
+    np.testing.assert_array_equal(np.array(compiled), np.array(plain))
+    with pytest.raises(EstimationError, match="norm"):  # what the compiled path refuses, the plain one names
+        est.estimate_kappa(cases[0][0] * 1.2, base_imu_wxyz=cases[0][1])
+
+
 def test_mounts_far_apart_in_yaw_fix_no_common_offset():
     """Holsters 3, 5 and 6 deg off the drawing (the hard plant's): their mean would read as heading, so the
     zero keeps everything in the mountings, as without a drawing, and says why."""

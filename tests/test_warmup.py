@@ -10,13 +10,15 @@ PROBE = textwrap.dedent("""
     import numpy as np
     from numba.core.registry import CPUDispatcher
 
-    import pcc.arcs, pcc.geometry, topside.controllers, topside.load, topside.shape, topside.tension
+    import pcc.arcs, pcc.geometry, topside.controllers, topside.estimation, topside.load, topside.shape
+    import topside.tension
     from lab.harness import LockstepSystem
     from sim.plant import Plant
     from topside.config import TopsideConfig
     from topside.warmup import warm_up
 
-    MODULES = (pcc.arcs, pcc.geometry, topside.controllers, topside.load, topside.shape, topside.tension)
+    MODULES = (pcc.arcs, pcc.geometry, topside.controllers, topside.estimation, topside.load, topside.shape,
+               topside.tension)
 
     def signatures():
         return {f"{m.__name__}.{name}": set(f.signatures) for m in MODULES for name, f in vars(m).items()

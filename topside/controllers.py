@@ -202,15 +202,14 @@ class ImprovedController(Controller):
         kd = k_d.reshape(-1)
         geometric = self._a @ kd
         moment = self._stiffness * kd
-        load = self.tip_load_N + (self.tip_weight_N + self._tip_weight_p) * self.gravity
-        if np.any(load):
-            _, jac = self.geometry.tip_position_and_jacobian_kappa(k_d)
-            moment -= jac.T @ load
-        tau = self._pinv_at @ moment
-        tau -= np.minimum(tau.reshape(self.geometry.n_segments, -1).min(axis=1), 0.0).repeat(
-            self.geometry.tendons_per_segment)
-        stretch = tau / self.model.tendon_stiffness_N_per_m
-        return geometric - stretch
+        weight = self.tip_weight_N + self._tip_weight_p
+        if weight or self.tip_load_N.any():
+            load = self.tip_load_N + weight * self.gravity
+            if np.any(load):
+                _, jac = self.geometry.tip_position_and_jacobian_kappa(k_d)
+                moment -= jac.T @ load
+        return _less_stretch(geometric, self._pinv_at @ moment, self.geometry.tendons_per_segment,
+                             self.model.tendon_stiffness_N_per_m)
 
     def _weight_bend(self, k_d: np.ndarray) -> np.ndarray:
         """``p = K_lock^-1 J_tip(k_d)^T g`` (2n,), recomputed only when ``k_d`` or the gravity has moved by more than
@@ -359,6 +358,21 @@ def _pid_step(error: np.ndarray, k_d: np.ndarray, error_f: np.ndarray, error_pre
         else:
             rate_f[j] += gain * (rate_now - rate_f[j])
         out[j] = kp * error_f[j] + kd_s * rate_f[j] + integral[j]
+    return out
+
+
+@njit(cache=True)
+def _less_stretch(geometric: np.ndarray, tau: np.ndarray, n_t: int, tendon_stiffness: float) -> np.ndarray:
+    """The feed-forward's lengths: ``geometric`` less each tendon's stretch under ``tau`` (N), every segment's
+    tensions first raised together until none pulls below 0 (a tendon cannot push)."""
+    out = np.empty_like(geometric)
+    for i in range(tau.shape[0] // n_t):
+        least = tau[i * n_t]
+        for j in range(1, n_t):
+            least = _minimum(least, tau[i * n_t + j])
+        least = _minimum(least, 0.0)
+        for j in range(i * n_t, (i + 1) * n_t):
+            out[j] = geometric[j] - (tau[j] - least) / tendon_stiffness
     return out
 
 

@@ -27,6 +27,7 @@ import math
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from pcc.geometry import ArmGeometry, from_kappa
 from pcc.rotations import quaternion_conjugate, quaternion_multiply, rotation_to_quaternion
@@ -45,6 +46,7 @@ class EstimationError(ValueError):
     """An input that must not become a configuration; the message names the sensor and the reason."""
 
 
+@njit(cache=True)
 def _mul(p: tuple, q: tuple) -> tuple[float, float, float, float]:
     pw, px, py, pz = p
     qw, qx, qy, qz = q
@@ -56,6 +58,7 @@ def _mul(p: tuple, q: tuple) -> tuple[float, float, float, float]:
     )
 
 
+@njit(cache=True)
 def _conj_mul(p: tuple, q: tuple) -> tuple[float, float, float, float]:
     """``conj(p) * q``."""
     pw, px, py, pz = p
@@ -68,6 +71,7 @@ def _conj_mul(p: tuple, q: tuple) -> tuple[float, float, float, float]:
     )
 
 
+@njit(cache=True)
 def _mul_conj(p: tuple, q: tuple) -> tuple[float, float, float, float]:
     """``p * conj(q)``."""
     pw, px, py, pz = p
@@ -80,18 +84,21 @@ def _mul_conj(p: tuple, q: tuple) -> tuple[float, float, float, float]:
     )
 
 
+@njit(cache=True)
 def _about_z(angle_rad: float) -> tuple[float, float, float, float]:
     """The quaternion of a turn by ``angle_rad`` about z."""
     half = 0.5 * angle_rad
     return (math.cos(half), 0.0, 0.0, math.sin(half))
 
 
+@njit(cache=True)
 def heading_of(q: tuple) -> float:
     """The heading (rad) of a sensor's x axis, from its sensor-to-world quaternion ``(w, x, y, z)``."""
     w, x, y, z = q
     return math.atan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
 
 
+@njit(cache=True)
 def heading_corrected(q: tuple, a: float, b: float) -> tuple:
     """``q`` with a heading error ``a sin h + b cos h`` (rad, ``h`` its heading) taken out: turned back about
     the world's vertical."""
@@ -112,6 +119,46 @@ def _kappa_of_relative(rel: tuple, index: int) -> tuple[float, float]:
     else:
         raise EstimationError(f"segment {index + 1}: relative rotation is a half-turn, not a PCC bend")
     return factor * (x * z + w * y), factor * (y * z - w * x)
+
+
+@njit(cache=True)
+def _estimate_compiled(raw: np.ndarray, tolerance: float, mounting: np.ndarray, previous: tuple,
+                       heading_error: np.ndarray, correct: bool) -> tuple[np.ndarray, int]:
+    """``Estimator.estimate_kappa`` of the readings ``raw`` (n, 4) against ``previous`` (the reference of segment
+    1), compiled (numba): the same operations in the same order, so the same bits. Returns the curvature
+    vectors (n, 2) and -1, or the index of the first reading the Python path must look at again (one it would
+    refuse: not finite, zero, its norm off by more than ``tolerance``; or a half-turn), with zeros."""
+    n = raw.shape[0]
+    out = np.zeros((n, 2))
+    measured = np.empty((n, 4))
+    for i in range(n):
+        w, x, y, z = raw[i, 0], raw[i, 1], raw[i, 2], raw[i, 3]
+        norm_sq = w * w + x * x + y * y + z * z
+        if not math.isfinite(norm_sq) or norm_sq == 0.0:
+            return out, i
+        norm = math.sqrt(norm_sq)
+        if abs(norm - 1.0) > tolerance:
+            return out, i
+        q = (w / norm, x / norm, y / norm, z / norm)
+        if correct:
+            q = heading_corrected(q, heading_error[i, 0], heading_error[i, 1])
+        measured[i, 0], measured[i, 1], measured[i, 2], measured[i, 3] = q
+    for i in range(n):
+        current = _mul_conj((measured[i, 0], measured[i, 1], measured[i, 2], measured[i, 3]),
+                            (mounting[i, 0], mounting[i, 1], mounting[i, 2], mounting[i, 3]))
+        w, x, y, z = _conj_mul(previous, current)
+        m = math.sqrt(x * x + y * y)
+        nn = math.sqrt(w * w + z * z)
+        if m < _SERIES_BELOW_U * nn:
+            u2 = (m / nn) ** 2
+            factor = 2.0 * (1.0 - u2 / 3.0 + u2 * u2 / 5.0) / (nn * nn)
+        elif nn > 0.0:
+            factor = 2.0 * math.atan2(m, nn) / (m * nn)
+        else:
+            return np.zeros((n, 2)), i
+        out[i, 0], out[i, 1] = factor * (x * z + w * y), factor * (y * z - w * x)
+        previous = current
+    return out, -1
 
 
 class Estimator:
@@ -147,6 +194,7 @@ class Estimator:
         else:
             self._base = self._validated([base_quat_wxyz], names=["base orientation"])[0]
         self._mounting = [(1.0, 0.0, 0.0, 0.0)] * self._n
+        self._mounting_array: tuple = (None, None)  # (the list it was made from, the (n, 4) array)
         self._base_mounting: tuple | None = None
         self._base_raw: tuple | None = None
         self._zeroed = False
@@ -395,6 +443,16 @@ class Estimator:
 
     def estimate_kappa(self, quats: Any, base_imu_wxyz: Any = None) -> np.ndarray:
         """Curvature vectors ``k`` (n, 2) from the IMU quaternions (n, 4); see the module docstring."""
+        raw = np.ascontiguousarray(quats, dtype=float)
+        if raw.shape == (self._n, 4) and self._n <= _SCALAR_MAX_SEGMENTS:
+            previous = self._reference(base_imu_wxyz)
+            if self._mounting_array[0] is not self._mounting:
+                self._mounting_array = (self._mounting, np.array(self._mounting, dtype=float))
+            k, refused = _estimate_compiled(raw, self._norm_tolerance, self._mounting_array[1], previous,
+                                            self.heading_error, bool(self.heading_error.any()))
+            if refused < 0:
+                return k
+        # A reading to refuse (or a long arm): the plain path, which says what is wrong.
         measured = self._corrected(self._validated(quats))
         previous = self._reference(base_imu_wxyz)
         if self._n > _SCALAR_MAX_SEGMENTS:

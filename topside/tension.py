@@ -92,38 +92,31 @@ class TensionSupervisor:
         l_cmd, saturated = _limited(l_prev, np.ascontiguousarray(l_proposed, dtype=float), tau, self.alpha,
                                     self.pay_out_gain, lim.tau_min_N, lim.tau_warn_N, lim.tau_max_N, lim.step_max_m,
                                     lim.travel_max_m)
-        slack = tau < lim.tau_min_N
-        over = tau > lim.tau_max_N
         events: list[tuple[str, str, str]] = []
         # Reported conditions clear only past a hysteresis band, so a tension hovering at a level does not
-        # chatter events (the limits above act without hysteresis).
-        h = lim.hysteresis_N
-        warn = (tau >= lim.tau_warn_N) | (self._warn & (tau >= lim.tau_warn_N - h))
-        over_reported = over | (self._alarm & (tau > lim.tau_max_N - h))
-        slack_reported = slack | (self._slack & (tau < lim.tau_min_N + h))
-        self._edges(events, warn & ~over_reported, self._warn, "warning", "tension_warning",
+        # chatter events (the limits above act without hysteresis). Broken, or slack beyond recovery: no
+        # tension although the nominal model says it is stretched.
+        watch = expected_stretch_m is not None
+        stretch = np.ascontiguousarray(expected_stretch_m if watch else self._stretch_m, dtype=float)
+        warn, over, slack, broken, changed = _conditions(
+            tau, l_prev, stretch, watch, self._warn, self._alarm, self._slack, self.broken, self._stretch_m,
+            self._rearmed_at_m, self._dead_at_m, lim.tau_min_N, lim.tau_warn_N, lim.tau_max_N, lim.hysteresis_N,
+            lim.tau_broken_N, lim.broken_after_m)
+        if not changed:
+            return SupervisionResult(l_cmd, saturated, events)
+        self._edges(events, warn, self._warn, "warning", "tension_warning",
                     lambda i: f"tendon {i} tension {tau[i]:.1f} N above the warning level {lim.tau_warn_N:g} N",
                     lambda i: f"tendon {i} tension back below {lim.tau_warn_N:g} N")
-        self._edges(events, over_reported, self._alarm, "error", "tension_alarm",
+        self._edges(events, over, self._alarm, "error", "tension_alarm",
                     lambda i: f"tendon {i} tension {tau[i]:.1f} N above tau_max {lim.tau_max_N:g} N: paying out",
                     lambda i: f"tendon {i} tension back below tau_max")
-        self._edges(events, slack_reported, self._slack, "info", "tendon_slack",
+        self._edges(events, slack, self._slack, "info", "tendon_slack",
                     lambda i: f"tendon {i} tension {tau[i]:.2f} N below tau_min {lim.tau_min_N:g} N: reeling in",
                     lambda i: f"tendon {i} tension back above tau_min")
-        # Broken, or slack beyond recovery: no tension although the nominal model says it is stretched.
-        if expected_stretch_m is not None:
-            stretch = np.asarray(expected_stretch_m, dtype=float)
-            self._stretch_m[:] = stretch
-            self._rearmed_at_m[tau >= lim.tau_min_N] = 0.0  # pulling again: watched from the zero
-            dead = tau < lim.tau_broken_N
-            self._dead_at_m[~dead] = np.nan
-            began = dead & np.isnan(self._dead_at_m)
-            self._dead_at_m[began] = np.asarray(l_prev, dtype=float)[began]
-            broken_now = dead & (stretch - self._rearmed_at_m > lim.broken_after_m)
-            self._edges(events, broken_now, self.broken, "error", "tendon_broken",
-                        lambda i: f"tendon {i} reads {tau[i]:.2f} N although the model has it stretched "
-                                  f"{stretch[i] * 1e3:.0f} mm: slack or broken",
-                        lambda i: f"tendon {i} carries tension again")
+        self._edges(events, broken, self.broken, "error", "tendon_broken",
+                    lambda i: f"tendon {i} reads {tau[i]:.2f} N although the model has it stretched "
+                              f"{stretch[i] * 1e3:.0f} mm: slack or broken",
+                    lambda i: f"tendon {i} carries tension again")
         return SupervisionResult(l_cmd, saturated, events)
 
     @staticmethod
@@ -181,3 +174,37 @@ def _maximum(a: float, b: float) -> float:
 def _clip(x: float, lo: float, hi: float) -> float:
     """``np.clip`` of one float (NaN passes through)."""
     return lo if x < lo else (hi if x > hi else x)
+
+@njit(cache=True)
+def _conditions(tau: np.ndarray, l_prev: np.ndarray, stretch: np.ndarray, watch: bool, warn_state: np.ndarray,
+                alarm_state: np.ndarray, slack_state: np.ndarray, broken_state: np.ndarray, stretch_state: np.ndarray,
+                rearmed_at: np.ndarray, dead_at: np.ndarray, tau_min: float, tau_warn: float, tau_max: float,
+                hysteresis: float, tau_broken: float, broken_after: float):
+    """The reported conditions per tendon, each with its hysteresis: warning (not while the alarm is), alarm,
+    slack, and (``watch``: the nominal model's ``stretch`` given) broken, which updates the broken-tendon watch
+    in place (``stretch_state``, ``rearmed_at``, ``dead_at``: see ``TensionSupervisor``); and whether any
+    differs from its state, so that the events are looked for only then. Compiled (numba)."""
+    n = tau.shape[0]
+    warn = np.empty(n, dtype=np.bool_)
+    over = np.empty(n, dtype=np.bool_)
+    slack = np.empty(n, dtype=np.bool_)
+    broken = broken_state.copy()
+    changed = False
+    for j in range(n):
+        t = tau[j]
+        over[j] = t > tau_max or (alarm_state[j] and t > tau_max - hysteresis)
+        warn[j] = (t >= tau_warn or (warn_state[j] and t >= tau_warn - hysteresis)) and not over[j]
+        slack[j] = t < tau_min or (slack_state[j] and t < tau_min + hysteresis)
+        if watch:
+            stretch_state[j] = stretch[j]
+            if t >= tau_min:  # pulling again: watched from the zero
+                rearmed_at[j] = 0.0
+            dead = t < tau_broken
+            if not dead:
+                dead_at[j] = math.nan
+            elif math.isnan(dead_at[j]):
+                dead_at[j] = l_prev[j]
+            broken[j] = dead and stretch[j] - rearmed_at[j] > broken_after
+        changed = (changed or warn[j] != warn_state[j] or over[j] != alarm_state[j] or slack[j] != slack_state[j]
+                   or broken[j] != broken_state[j])
+    return warn, over, slack, broken, changed

@@ -1,13 +1,14 @@
 """The compiled kernels of the control cycle loaded before its first cycle.
 
-The cycle's kinematics and statics (pcc.geometry, pcc.arcs), the rod estimate (topside.shape), the load
-observer's tip-force fit (topside.load), the improved law's feedback (topside.controllers) and the tension
-limits (topside.tension) are compiled with numba and cached next to their modules (``__pycache__``). The first
-process after an install compiles them (a few seconds); every later one loads each from the cache at its first
-call, 10-100 ms apiece. Left to the first cycles after the zero, that load missed 15 control deadlines in a row
-(``topside bench``, end to end over Zenoh), and the tension limits, left out at first, one more at the first
-cycle of control. :func:`warm_up` calls each once, on a bent arm under a tilted gravity, with objects of its
-own: nothing of the node's state is touched.
+The cycle's kinematics and statics (pcc.geometry, pcc.arcs), the IMU estimate (topside.estimation), the rod
+estimate (topside.shape), the load observer's tip-force fit (topside.load), the improved law's feedback
+(topside.controllers) and the tension limits (topside.tension) are compiled with numba and cached next to their
+modules (``__pycache__``). The first process after an install compiles them (a few seconds); every later one
+loads each from the cache at its first call, 10-100 ms apiece. Left to the first cycles after the zero, that
+load missed 15 control deadlines in a row (``topside bench``, end to end over Zenoh), and the tension limits,
+left out at first, one more at the first cycle of control (tests/test_warmup.py now checks that none is left).
+:func:`warm_up` calls each once, on a bent arm under a tilted gravity, with objects of its own: nothing of the
+node's state is touched.
 
 Example: ``warm_up(TopsideConfig())`` (about 0.3 s from the cache).
 """
@@ -51,7 +52,12 @@ def warm_up(config: TopsideConfig) -> None:
     TensionSupervisor(config.limits, geometry.n_tendons, alpha_m_per_N=1e-3).apply(
         l_cmd, l_cmd, tensions, expected_stretch_m=np.zeros(geometry.n_tendons))
     estimator = Estimator(geometry)
-    estimator.zero(np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)))
+    upright = np.array([1.0, 0.0, 0.0, 0.0])
+    estimator.zero(np.tile(upright, (n, 1)), base_imu_wxyz=upright)
+    for error in (0.0, 0.01):  # uncalibrated, then with each IMU's heading error (topside calibrate) taken out
+        estimator.heading_error = np.full((n, 2), error)
+        estimator.base_heading_error = np.full(2, error)
+        estimator.estimate_kappa(np.tile(upright, (n, 1)), base_imu_wxyz=upright)
     load = dataclasses.replace(config.load, estimate=True)
     LoadObserver(geometry, config.model, load, imu_from_end_m=config.shape.imu_from_end_m).update(
-        0.0, q, tensions, estimator, None, 1.0 / config.control.rate_hz)
+        0.0, q, tensions, estimator, upright, 1.0 / config.control.rate_hz)

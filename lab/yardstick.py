@@ -11,6 +11,8 @@ import math
 import time
 
 YARDSTICK_STEPS = 1_000_000
+YARDSTICK_TARGET_MS = 40.0
+"""The yardstick at which the speed targets hold; on a slower machine they scale with it (``slowdown``)."""
 
 
 def yardstick_s() -> float:
@@ -23,3 +25,9 @@ def yardstick_s() -> float:
             total += i
         best = min(best, time.perf_counter() - t0)
     return best
+
+
+def slowdown(yardstick_ms: float) -> float:
+    """How much slower than the targets' machine a yardstick says this one is: ``max(1, yardstick_ms / 40)``.
+    Example: ``slowdown(80.0)`` -> 2.0; ``slowdown(30.0)`` -> 1.0."""
+    return max(1.0, yardstick_ms / YARDSTICK_TARGET_MS)

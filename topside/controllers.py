@@ -23,7 +23,7 @@ from numba import njit
 
 from pcc.geometry import ArmGeometry, to_kappa
 from topside.config import ControlConfig, LimitsConfig, NominalModelConfig
-from topside.small_arrays import clip
+from topside.small_arrays import at_least, clip, clip_float, maximum, minimum
 
 WEIGHT_BEND_STALE = 1e-3
 """The tip-weight mode's bend pattern is recomputed when the goal (rad) or the unit gravity moves this far."""
@@ -330,14 +330,14 @@ def _pid_step(error: np.ndarray, k_d: np.ndarray, error_f: np.ndarray, error_pre
         # a tenth at 2 deg and below: at theta_d = 5 deg a quarter of the band (0.04 deg) still held the PCC
         # twin's arm stuck 0.06-0.11 deg off, 0.74 deg of phi (docs/EXPERIMENTS.md).
         theta_d = math.sqrt(k_d[i, 0] * k_d[i, 0] + k_d[i, 1] * k_d[i, 1])
-        band = deadband_rad * _clip(theta_d / twenty_deg, 0.1, 1.0)
+        band = deadband_rad * clip_float(theta_d / twenty_deg, 0.1, 1.0)
         ex, ey = error_f[2 * i], error_f[2 * i + 1]
         seg_err = math.sqrt(ex * ex + ey * ey)
         # The integrator's input saturates at integral_zone: a large error (the servos still slewing to a new
         # goal) is the feed-forward's and the P term's job, and integrating all of it would wind up and
         # overshoot; a lasting one (a payload) is still integrated away, at a bounded rate. Anti-windup on
         # saturation: a segment whose tendons a limit cut last cycle integrates no further.
-        scale = 0.0 if saturated[i] else _clip(seg_err - band, 0.0, zone_rad) / _at_least(seg_err, 1e-12)
+        scale = 0.0 if saturated[i] else clip_float(seg_err - band, 0.0, zone_rad) / at_least(seg_err, 1e-12)
         integral[2 * i] += ki_per_s * dt_s * ex * scale
         integral[2 * i + 1] += ki_per_s * dt_s * ey * scale
         # Anti-windup: bound each segment's integral curvature vector.
@@ -369,8 +369,8 @@ def _less_stretch(geometric: np.ndarray, tau: np.ndarray, n_t: int, tendon_stiff
     for i in range(tau.shape[0] // n_t):
         least = tau[i * n_t]
         for j in range(1, n_t):
-            least = _minimum(least, tau[i * n_t + j])
-        least = _minimum(least, 0.0)
+            least = minimum(least, tau[i * n_t + j])
+        least = minimum(least, 0.0)
         for j in range(i * n_t, (i + 1) * n_t):
             out[j] = geometric[j] - (tau[j] - least) / tendon_stiffness
     return out
@@ -385,7 +385,7 @@ def _ramp(k_goal: np.ndarray, k_ref: np.ndarray, limit: float) -> tuple[np.ndarr
     for i in range(k_ref.shape[0]):
         sx, sy = k_goal[i, 0] - k_ref[i, 0], k_goal[i, 1] - k_ref[i, 1]
         norm = math.sqrt(sx * sx + sy * sy)
-        scale = limit / _at_least(norm, 1e-12) if norm > limit else 1.0
+        scale = limit / at_least(norm, 1e-12) if norm > limit else 1.0
         reached = reached and norm <= limit
         out[i, 0], out[i, 1] = k_ref[i, 0] + sx * scale, k_ref[i, 1] + sy * scale
     return out, reached
@@ -400,38 +400,10 @@ def _shift_common(common: np.ndarray, tensions: np.ndarray, target: np.ndarray, 
     for i in range(tensions.shape[0]):
         least = most = tensions[i, 0]
         for j in range(1, tensions.shape[1]):
-            least = _minimum(least, tensions[i, j])
-            most = _maximum(most, tensions[i, j])
+            least = minimum(least, tensions[i, j])
+            most = maximum(most, tensions[i, j])
         shift = -abs(step_per_N * 2.0) if most > tau_warn else step_per_N * (target[i] - least)
-        common[i] = _clip(common[i] + shift, -travel_max, travel_max)
-
-
-@njit(cache=True)
-def _minimum(a: float, b: float) -> float:
-    """``np.minimum`` (and ``min`` along an axis) of two floats: NaN if either is."""
-    if a != a or b != b:
-        return math.nan
-    return a if a <= b else b
-
-
-@njit(cache=True)
-def _maximum(a: float, b: float) -> float:
-    """``np.maximum`` of two floats: NaN if either is."""
-    if a != a or b != b:
-        return math.nan
-    return a if a >= b else b
-
-
-@njit(cache=True)
-def _clip(x: float, lo: float, hi: float) -> float:
-    """``np.clip`` of one float (NaN passes through)."""
-    return lo if x < lo else (hi if x > hi else x)
-
-
-@njit(cache=True)
-def _at_least(x: float, lo: float) -> float:
-    """``np.maximum(x, lo)`` of one float (NaN passes through)."""
-    return lo if x < lo else x
+        common[i] = clip_float(common[i] + shift, -travel_max, travel_max)
 
 
 CONTROLLERS = {"paper": PaperController, "improved": ImprovedController}

@@ -106,8 +106,10 @@ def heading_corrected(q: tuple, a: float, b: float) -> tuple:
     return _mul(_about_z(-(a * math.sin(h) + b * math.cos(h))), q)
 
 
-def _kappa_of_relative(rel: tuple, index: int) -> tuple[float, float]:
-    """Curvature vector of one relative rotation (unit quaternion) as derived in the module docstring."""
+@njit(cache=True)
+def _curvature(rel: tuple) -> tuple[float, float, bool]:
+    """Curvature vector of one relative rotation (unit quaternion) as derived in the module docstring, and False
+    for a half-turn (no PCC bend: the vector is then zeros)."""
     w, x, y, z = rel
     m = math.sqrt(x * x + y * y)
     n = math.sqrt(w * w + z * z)
@@ -117,8 +119,31 @@ def _kappa_of_relative(rel: tuple, index: int) -> tuple[float, float]:
     elif n > 0.0:
         factor = 2.0 * math.atan2(m, n) / (m * n)
     else:
+        return 0.0, 0.0, False
+    return factor * (x * z + w * y), factor * (y * z - w * x), True
+
+
+def _kappa_of_relative(rel: tuple, index: int) -> tuple[float, float]:
+    """:func:`_curvature`, or ``EstimationError`` for a half-turn."""
+    kx, ky, bend = _curvature(rel)
+    if not bend:
         raise EstimationError(f"segment {index + 1}: relative rotation is a half-turn, not a PCC bend")
-    return factor * (x * z + w * y), factor * (y * z - w * x)
+    return kx, ky
+
+
+@njit(cache=True)
+def _unit(w: float, x: float, y: float, z: float, tolerance: float) -> tuple[int, float, tuple]:
+    """A reading normalised: ``(0, norm, q)``; or what is wrong with it, ``1`` not finite, ``2`` all zeros,
+    ``3`` its norm more than ``tolerance`` from 1 (``q`` is then the reading itself)."""
+    norm_sq = w * w + x * x + y * y + z * z
+    if not math.isfinite(norm_sq):
+        return 1, norm_sq, (w, x, y, z)
+    if norm_sq == 0.0:
+        return 2, 0.0, (w, x, y, z)
+    norm = math.sqrt(norm_sq)
+    if abs(norm - 1.0) > tolerance:
+        return 3, norm, (w, x, y, z)
+    return 0, norm, (w / norm, x / norm, y / norm, z / norm)
 
 
 @njit(cache=True)
@@ -132,31 +157,18 @@ def _estimate_compiled(raw: np.ndarray, tolerance: float, mounting: np.ndarray, 
     out = np.zeros((n, 2))
     measured = np.empty((n, 4))
     for i in range(n):
-        w, x, y, z = raw[i, 0], raw[i, 1], raw[i, 2], raw[i, 3]
-        norm_sq = w * w + x * x + y * y + z * z
-        if not math.isfinite(norm_sq) or norm_sq == 0.0:
+        refused, _, q = _unit(raw[i, 0], raw[i, 1], raw[i, 2], raw[i, 3], tolerance)
+        if refused:
             return out, i
-        norm = math.sqrt(norm_sq)
-        if abs(norm - 1.0) > tolerance:
-            return out, i
-        q = (w / norm, x / norm, y / norm, z / norm)
         if correct:
             q = heading_corrected(q, heading_error[i, 0], heading_error[i, 1])
         measured[i, 0], measured[i, 1], measured[i, 2], measured[i, 3] = q
     for i in range(n):
         current = _mul_conj((measured[i, 0], measured[i, 1], measured[i, 2], measured[i, 3]),
                             (mounting[i, 0], mounting[i, 1], mounting[i, 2], mounting[i, 3]))
-        w, x, y, z = _conj_mul(previous, current)
-        m = math.sqrt(x * x + y * y)
-        nn = math.sqrt(w * w + z * z)
-        if m < _SERIES_BELOW_U * nn:
-            u2 = (m / nn) ** 2
-            factor = 2.0 * (1.0 - u2 / 3.0 + u2 * u2 / 5.0) / (nn * nn)
-        elif nn > 0.0:
-            factor = 2.0 * math.atan2(m, nn) / (m * nn)
-        else:
+        out[i, 0], out[i, 1], bend = _curvature(_conj_mul(previous, current))
+        if not bend:
             return np.zeros((n, 2)), i
-        out[i, 0], out[i, 1] = factor * (x * z + w * y), factor * (y * z - w * x)
         previous = current
     return out, -1
 
@@ -302,17 +314,16 @@ class Estimator:
         out = []
         for index, (w, x, y, z) in enumerate(arr.tolist()):
             name = names[index] if names is not None else f"IMU {index} (segment {index + 1})"
-            norm_sq = w * w + x * x + y * y + z * z
-            if not math.isfinite(norm_sq):
+            refused, norm, unit = _unit(w, x, y, z, self._norm_tolerance)
+            if refused == 1:
                 raise EstimationError(f"{name}: quaternion is not finite ({w}, {x}, {y}, {z})")
-            if norm_sq == 0.0:
+            if refused == 2:
                 raise EstimationError(f"{name}: all-zero quaternion (BNO055 after reset or fusion not running)")
-            norm = math.sqrt(norm_sq)
-            if abs(norm - 1.0) > self._norm_tolerance:
+            if refused == 3:
                 raise EstimationError(
                     f"{name}: quaternion norm {norm:.4f} differs from 1 by more than {self._norm_tolerance}"
                 )
-            out.append((w / norm, x / norm, y / norm, z / norm))
+            out.append(unit)
         return out
 
     def _base_now(self, base_imu_wxyz: Any) -> tuple:

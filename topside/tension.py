@@ -24,6 +24,7 @@ import numpy as np
 from numba import njit
 
 from topside.config import LimitsConfig
+from topside.small_arrays import clip_float, maximum
 
 
 @dataclass
@@ -130,6 +131,7 @@ class TensionSupervisor:
             events.append(("info", code + "_cleared", off_text(int(i))))
         state[:] = now
 
+
 @njit(cache=True)
 def _limited(l_prev: np.ndarray, l_proposed: np.ndarray, tau: np.ndarray, alpha: float, pay_out_gain: float,
              tau_min: float, tau_warn: float, tau_max: float, step_max: float,
@@ -147,11 +149,11 @@ def _limited(l_prev: np.ndarray, l_proposed: np.ndarray, tau: np.ndarray, alpha:
         if slack:
             delta -= alpha * (tau_min - tau[j])
         if tau[j] >= tau_warn:  # may not be shortened further
-            delta = _maximum(delta, 0.0)
+            delta = maximum(delta, 0.0)
         if tau[j] > tau_max:  # paid out in proportion to the excess
-            delta = _maximum(delta, pay_out_gain * (tau[j] - tau_max))
-        delta = _clip(delta, -step_max, step_max)
-        l_cmd[j] = _clip(l_prev[j] + delta, -travel_max, travel_max)
+            delta = maximum(delta, pay_out_gain * (tau[j] - tau_max))
+        delta = clip_float(delta, -step_max, step_max)
+        l_cmd[j] = clip_float(l_prev[j] + delta, -travel_max, travel_max)
         step = l_cmd[j] - l_prev[j]
         # np.isclose(step, original, rtol=0, atol=1e-12): |a - b| <= atol for finite values, equality otherwise
         if math.isfinite(step) and math.isfinite(original):
@@ -161,19 +163,6 @@ def _limited(l_prev: np.ndarray, l_proposed: np.ndarray, tau: np.ndarray, alpha:
         saturated[j] = not unchanged and not slack
     return l_cmd, saturated
 
-
-@njit(cache=True)
-def _maximum(a: float, b: float) -> float:
-    """``np.maximum`` of two floats: NaN if either is."""
-    if a != a or b != b:
-        return math.nan
-    return a if a >= b else b
-
-
-@njit(cache=True)
-def _clip(x: float, lo: float, hi: float) -> float:
-    """``np.clip`` of one float (NaN passes through)."""
-    return lo if x < lo else (hi if x > hi else x)
 
 @njit(cache=True)
 def _conditions(tau: np.ndarray, l_prev: np.ndarray, stretch: np.ndarray, watch: bool, warn_state: np.ndarray,

@@ -20,7 +20,7 @@ import time
 import traceback
 from collections.abc import Callable
 
-from lab.yardstick import yardstick_s
+from lab.yardstick import slowdown, yardstick_s
 
 # Section name in the JSON -> module whose run(quick) gives its figures.
 MODULES = {
@@ -142,7 +142,7 @@ def table_rows(r: dict) -> list[tuple[str, str, str, str, str]]:
     p50, p99 = lp["cycle_us_p50"], lp["cycle_us_p99"]
     # The yardstick of the round the 3-segment figures come from (lab/bench/loop.py ROUNDS_3), else the run's.
     yard = lp.get("cycle_yardstick_ms_3", r["machine"].get("yardstick_ms", math.nan))
-    bound = 500.0 * max(1.0, yard / 40.0) if not math.isnan(yard) else math.nan
+    bound = 500.0 * slowdown(yard) if not math.isnan(yard) else math.nan
     to_goal = lp.get("cycle_to_goal_us_p50_3", math.nan), lp.get("cycle_to_goal_us_p99_3", math.nan)
     rows.append(("control cycle to goals written, 3 segments p50 / p99", f"{to_goal[0]:.0f} / {to_goal[1]:.0f} us",
                  "the whole cycle below", f"p99 < {bound:.0f} us (500 at a 40 ms yardstick, {yard:.0f} ms here)",
@@ -192,7 +192,7 @@ def table_rows(r: dict) -> list[tuple[str, str, str, str, str]]:
                      target, _verdict(ok)))
     beads = tw["realtime_factor_beads"]
     yardstick = tw.get("yardstick_ms", math.nan)
-    scale = max(1.0, yardstick / 40.0) if not math.isnan(yardstick) else math.nan
+    scale = slowdown(yardstick) if not math.isnan(yardstick) else math.nan
     for n in ("3", "6", "12"):
         scaled = beads[n] * scale
         target, ok = (">= 50x at yardstick <= 40 ms", None if math.isnan(scaled) else scaled >= 50.0) \

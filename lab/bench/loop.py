@@ -36,7 +36,7 @@ import numpy as np
 
 from firmware_bridge.servo_bus import ServoState
 from lab.launch import Managed, free_port
-from lab.yardstick import yardstick_s
+from lab.yardstick import slowdown, yardstick_s
 from pcc.geometry import ArmGeometry
 from pcc.rotations import rotation_to_quaternion
 from protocol import ImuBatch, ImuSample, Setpoint, keys, open_transport
@@ -221,7 +221,6 @@ ROUNDS_3 = 5
 This shared machine slows down for seconds at a time now and then (the host's other guests), and one such
 stretch in a round of 1000 cycles sets its p99: the round reported is the one whose p99 is lowest against its
 own yardstick, as the target is scaled (``p99 * max(1, yardstick / 40 ms)``)."""
-YARDSTICK_TARGET_MS = 40.0
 
 
 def cycle_figures(quick: bool = False, cycles: int | None = None) -> dict:
@@ -243,7 +242,7 @@ def cycle_figures(quick: bool = False, cycles: int | None = None) -> dict:
         paper = cycle_times_us(3, cycles, warmup, controller="paper")
         rounds.append((us, np.array(to_goal), paper, yardstick_ms))
     whole, to_goal_us, paper, yardstick_ms = min(
-        rounds, key=lambda r: float(np.percentile(r[0], 99)) / max(1.0, r[3] / YARDSTICK_TARGET_MS))
+        rounds, key=lambda r: float(np.percentile(r[0], 99)) / slowdown(r[3]))
     p50 = {"3": float(np.median(whole))}
     p99 = {"3": float(np.percentile(whole, 99))}
     for n in SEGMENTS[1:]:

@@ -16,14 +16,12 @@ import time
 
 import numpy as np
 
-from lab.yardstick import yardstick_s
+from lab.yardstick import slowdown, yardstick_s
 from sim.plant import Plant
 from sim.twin import Twin
 
 RATE_HZ = 100.0
 SEGMENTS = (3, 6, 12)
-YARDSTICK_TARGET_MS = 40.0
-"""The yardstick at which the speed targets hold; on a slower machine they scale with it."""
 
 
 def _plant(segments: int, model: str = "pcc") -> Plant:
@@ -52,9 +50,9 @@ def realtime_factor(segments: int, sim_seconds: float, model: str = "pcc") -> fl
 
 
 def scaled_to_yardstick(factor: float, yardstick_ms: float) -> float:
-    """A real-time factor measured at ``yardstick_ms`` as it would be at ``YARDSTICK_TARGET_MS`` or faster:
-    ``factor * max(1, yardstick_ms / 40)``. Example: 30x at a 80 ms yardstick -> 60x."""
-    return factor * max(1.0, yardstick_ms / YARDSTICK_TARGET_MS)
+    """A real-time factor measured at ``yardstick_ms`` as it would be at the targets' 40 ms yardstick or faster:
+    ``factor * slowdown(yardstick_ms)`` (lab.yardstick). Example: 30x at a 80 ms yardstick -> 60x."""
+    return factor * slowdown(yardstick_ms)
 
 
 def run(quick: bool = False, sim_seconds: float | None = None) -> dict:

@@ -175,8 +175,10 @@ class Checker:
         self._episode_ref: list[int] | None = None
         self._episode_failed = False
         self.max_hold_drift_ticks = 0
-        self.estimate_errors: list[tuple[float, float]] = []
-        """(time, |topside's tip estimate - twin's true tip| in m) while ACTIVE, one every ESTIMATE_EVERY states."""
+        self.estimate_errors: dict[str, list[tuple[float, float]]] = {"shape": [], "pcc": []}
+        """(time, |topside's tip estimate - twin's true tip| in m) while ACTIVE, one every ESTIMATE_EVERY states:
+        under "shape" the shape estimate's tip (``ArmState.tip_est_xyz_m``, the one the improved law controls),
+        under "pcc" the PCC one (``tip_xyz_m``)."""
         self._states = 0
         self._handles = [transport.subscribe(keys.state(arm_id), self._on),
                          transport.subscribe(keys.event(arm_id), self._on),
@@ -211,9 +213,11 @@ class Checker:
             self.last_not_hold = now
         self.state, self.state_src = st, st.src
         self._states += 1
-        if st.mode == "ACTIVE" and self.truth is not None and len(st.tip_xyz_m) == 3 \
-                and self._states % ESTIMATE_EVERY == 0:
-            self.estimate_errors.append((now, float(np.linalg.norm(np.subtract(st.tip_xyz_m, self.truth.tip_xyz_m)))))
+        if st.mode == "ACTIVE" and self.truth is not None and self._states % ESTIMATE_EVERY == 0:
+            for name, tip in (("shape", st.tip_est_xyz_m), ("pcc", st.tip_xyz_m)):
+                if len(tip) == 3:
+                    error_m = float(np.linalg.norm(np.subtract(tip, self.truth.tip_xyz_m)))
+                    self.estimate_errors[name].append((now, error_m))
         imu_bad = any(f.startswith(("imu_stale", "imu_invalid")) for f in st.faults)
         servo = any(f.startswith("servo_fault") for f in st.faults)
         if st.mode == "ACTIVE" or not imu_bad or servo or not st.motor_ticks:
@@ -686,17 +690,10 @@ class Soak:
 
     # -- after the run ---------------------------------------------------------------------------------------
     def _estimate_error_summary(self) -> dict:
-        """How far the topside's estimate is from the truth, and whether that grows over the run (a zero
-        that drifts with the faults would show as a later median above the first)."""
-        errors = self.checker.estimate_errors
-        if not errors:
-            return {}
-        t = np.array([a for a, _ in errors])
-        mm = np.array([b for _, b in errors]) * 1e3
-        first, last = mm[t <= t[0] + 300.0], mm[t >= t[-1] - 300.0]
-        return {"p50": round(float(np.median(mm)), 1), "p99": round(float(np.percentile(mm, 99)), 1),
-                "max": round(float(mm.max()), 1), "p50_first_5_min": round(float(np.median(first)), 1),
-                "p50_last_5_min": round(float(np.median(last)), 1), "samples": int(mm.size)}
+        """How far the topside's tip estimates (the shape estimate's and the PCC one) are from the truth, and
+        whether that grows over the run (a zero that drifts with the faults would show as a later median above
+        the first)."""
+        return {name: _error_figures(errors) for name, errors in self.checker.estimate_errors.items() if errors}
 
     def _check_gaps(self, report) -> None:
         """A gap inside a fault's window is explained by it; a short gap on a best-effort stream outside
@@ -757,6 +754,19 @@ class Soak:
         }
 
 
+ESTIMATE_NAMES = {"shape": "the shape estimate, which the improved law controls", "pcc": "PCC"}
+
+
+def _error_figures(errors: list[tuple[float, float]]) -> dict:
+    """Percentiles (mm) of (time, error in m) pairs, with the medians of the first and the last 5 minutes."""
+    t = np.array([a for a, _ in errors])
+    mm = np.array([b for _, b in errors]) * 1e3
+    first, last = mm[t <= t[0] + 300.0], mm[t >= t[-1] - 300.0]
+    return {"p50": round(float(np.median(mm)), 1), "p99": round(float(np.percentile(mm, 99)), 1),
+            "max": round(float(mm.max()), 1), "p50_first_5_min": round(float(np.median(first)), 1),
+            "p50_last_5_min": round(float(np.median(last)), 1), "samples": int(mm.size)}
+
+
 def thresholds(config: TopsideConfig | None = None) -> dict[str, float]:
     config = config or TopsideConfig()
     return {"HOLD_SETTLE_S": HOLD_SETTLE_S, "HOLD_TICKS_TOL": HOLD_TICKS_TOL, "SLACK_N": SLACK_N,
@@ -794,7 +804,8 @@ def markdown(summary: dict) -> str:
               f"Worst lease expiry of a frozen subsea node: {summary['worst_lease_expiry_ms']} ms. "
               f"Max true tension {summary['max_true_tension_N']} N; max drift in an IMU hold "
               f"{summary['max_hold_drift_ticks']} ticks.",
-              f"Tip estimate vs the twin's truth while ACTIVE (mm): {summary['estimate_tip_error_mm']}."]
+              *[f"Tip estimate ({ESTIMATE_NAMES[name]}) vs the twin's truth while ACTIVE (mm): {figures}."
+                for name, figures in summary["estimate_tip_error_mm"].items()]]
     for name, details in summary["violation_details"].items():
         lines += ["", f"## {name}", *[f"- {d}" for d in details]]
     return "\n".join(lines) + "\n"

@@ -36,6 +36,13 @@ def test_short_soak_holds_every_invariant(tmp_path):
         assert ms is not None and ms <= FAULTS[kind].limit_ms, (kind, ms)
     assert summary["recording"]["messages"] > 1000
     assert summary["worst_lease_expiry_ms"] is not None and summary["worst_lease_expiry_ms"] < 2000
+    # Both tip estimates are judged against the twin's truth; on the bead twin the shape estimate (the one the
+    # improved law controls) is the nearer one.
+    estimates = summary["estimate_tip_error_mm"]
+    assert set(estimates) == {"shape", "pcc"}
+    assert estimates["shape"]["samples"] > 10
+    assert estimates["shape"]["p50"] < estimates["pcc"]["p50"], estimates
+    assert "Tip estimate (PCC)" in (tmp_path / "summary.md").read_text()
 
 
 def test_a_soak_runs_the_topside_with_the_configuration_it_is_given(tmp_path):

@@ -10,28 +10,32 @@ PROBE = textwrap.dedent("""
     import numpy as np
     from numba.core.registry import CPUDispatcher
 
-    import pcc.arcs, pcc.geometry, topside.controllers, topside.estimation, topside.load, topside.shape
-    import topside.tension
+    import pcc.arcs, pcc.geometry, topside.controllers, topside.estimation, topside.landing, topside.load
+    import topside.shape, topside.tension
     from lab.harness import LockstepSystem
     from sim.plant import Plant
     from topside.config import TopsideConfig
     from topside.warmup import warm_up
 
-    MODULES = (pcc.arcs, pcc.geometry, topside.controllers, topside.estimation, topside.load, topside.shape,
-               topside.tension)
+    MODULES = (pcc.arcs, pcc.geometry, topside.controllers, topside.estimation, topside.landing, topside.load,
+               topside.shape, topside.tension)
 
     def signatures():
         return {f"{m.__name__}.{name}": set(f.signatures) for m in MODULES for name, f in vars(m).items()
                 if isinstance(f, CPUDispatcher)}
 
-    warm_up(TopsideConfig())
+    config = TopsideConfig().replace(load={"landing_fit_s": 0.1})
+    warm_up(config)
     before = signatures()
     assert sum(map(len, before.values())) >= 10, before
-    with LockstepSystem(TopsideConfig(), Plant()) as system:  # zeroed, ACTIVE, then a goal held under control
+    with LockstepSystem(config, Plant()) as system:  # zeroed, ACTIVE, a goal held under control, a landing
         system.run_for(3.0)
         system.goto_config(np.radians([-90, 40, -90, 10, -90, 35]))
-        system.run_for(2.0)
+        system.run_for(8.0)
+        system.sim_command("payload", mass_kg=0.3)
+        system.run_for(1.0)
         assert system.topside.writes > 50
+        assert system.topside.landing.last is not None  # the detector fitted, and told the landing
     added = {name: sigs - before.get(name, set()) for name, sigs in signatures().items()}
     print({name: sorted(map(str, sigs)) for name, sigs in added.items() if sigs})
 """)

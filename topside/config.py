@@ -168,6 +168,28 @@ class LoadConfig:
     afterwards; no payload lands or leaves meanwhile (0 = no tare). A payload that lands this soon after a new
     goal is taken for model error. At 5 s the calibrated pitched bead arm, still settling, announced a 0.13 kg
     payload that was not there (docs/EXPERIMENTS.md)."""
+    landing_fit_s: float = 0.0
+    """The landing detector (topside/landing.py): how long after a tip load lands (or leaves) its weight is read
+    from the arm's first answer and the improved law's integral given the tendon change that holds it (0 = off)."""
+    landing_response: tuple = ()
+    """The arm's first answer to a tip weight, one row per control period after the landing, one number per
+    segment: the curvature along the weight's moment on that segment, rad per N m (measured by ``python -m
+    lab.experiments.landing``). Empty: the default arm's (``LANDING_RESPONSE_PAPER_ARM``, three segments)."""
+    landing_min_N: float = 0.5
+    """A change below this (N in water, about 60 g of steel) is left to the integral."""
+    landing_min_fit: float = 0.6
+    """... and so is one whose shape the response explains less well (R^2 below this)."""
+    landing_after_s: float = 3.0
+    """Armed once the goal has been held this long (and this long after each announcement) ..."""
+    landing_calm_deg: float = 1.5
+    """... where every segment's curvature was this close to the goal ..."""
+    landing_calm_s: float = 1.0
+    """... for this long before the change (a segment's stick-slip on the way back after a kick, read as a load
+    on the first tenth of a second's segment 3 alone, is not announced)."""
+    landing_gain: float = 0.6
+    """The share of the announced weight the kick holds (the integral takes the rest). Below 1: the nominal
+    tendon stiffness is about 0.6 of what the bead twin's tendons stretch under a load (docs/EXPERIMENTS.md), so
+    the nominal statics over-pull by 1 / 0.6."""
 
 
 @dataclass(frozen=True)
@@ -318,6 +340,16 @@ class TopsideConfig:
         _check(self.load.filter_s >= 0 and self.load.report_filter_s >= 0 and self.load.confirm_s >= 0
                and self.load.tare_s >= 0, "load", "filter_s, report_filter_s, confirm_s and tare_s must be >= 0")
         _check(self.load.detect_kg > 0, "load.detect_kg", "must be > 0")
+        _check(self.load.landing_fit_s >= 0 and self.load.landing_after_s >= 0 and self.load.landing_calm_s >= 0
+               and self.load.landing_calm_deg > 0 and self.load.landing_min_N > 0, "load",
+               "landing_fit_s, landing_after_s and landing_calm_s must be >= 0, landing_calm_deg and "
+               "landing_min_N > 0")
+        _check(0.0 <= self.load.landing_min_fit <= 1.0 and 0.0 <= self.load.landing_gain <= 2.0, "load",
+               "landing_min_fit must lie in [0, 1] and landing_gain in [0, 2]")
+        _check(all(isinstance(row, (list, tuple)) and len(row) == n
+                   and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in row)
+                   for row in self.load.landing_response), "load.landing_response",
+               f"needs rows of {n} finite numbers (one per segment)")
         _check(self.shape.model in SHAPE_MODELS, "shape.model", f"must be one of {', '.join(SHAPE_MODELS)}")
         _check(self.shape.heading_offset_max_deg >= 0 and self.shape.heading_spread_max_deg >= 0, "shape",
                "heading_offset_max_deg and heading_spread_max_deg must be >= 0")

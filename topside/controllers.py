@@ -59,6 +59,11 @@ class Controller:
         """The estimated tip force (base frame, N) to hold the goal against; the paper's law ignores it."""
         self.tip_load_N = np.asarray(force_N, dtype=float)
 
+    def kick(self, weight_N: float, gravity_base: np.ndarray) -> None:
+        """A tip weight ``weight_N`` (N in water along ``gravity_base``; < 0: one left) changed just now (the
+        landing detector, topside/landing.py): hold the goal under it from the next command on. The paper's
+        law has no model to do it with and leaves it to its feedback."""
+
     def set_gravity(self, gravity_base: np.ndarray) -> None:
         """Unit gravity in the base frame, as measured this cycle."""
         self.gravity = np.asarray(gravity_base, dtype=float)
@@ -126,6 +131,7 @@ class ImprovedController(Controller):
         stiffness = np.asarray(model.bending_stiffness_Nm_per_rad, dtype=float)
         self._stiffness = np.repeat(stiffness, 2)
         self._pinv_at = np.linalg.pinv(-self._a.T)  # (n*n_t, 2n): tau = pinv(-A^T) K k
+        self._pinv_a = np.linalg.pinv(self._a)  # (2n, n*n_t): the bending part of a tendon length change
         self._integral_limit_k = math.radians(control.integral_limit_deg)
         self._tip_weight_p = 0.0
         self._tip_weight_engaged_s: float | None = None
@@ -184,6 +190,22 @@ class ImprovedController(Controller):
         self._common_m = -mean
         self._balance_m = rest - mean[:, None]
         self._k_ref = k.copy()
+
+    def kick(self, weight_N, gravity_base):
+        # The feed-forward's tendon change that holds the reference under the weight goes into the integral
+        # (least squares on the bending patterns; its common part is the pretension shifting's), so what the
+        # integral would have taken seconds to build is there at once and it goes on from it: a weight
+        # announced wrong by some is corrected as any other error.
+        if self._k_ref is None or not weight_N:
+            return
+        load = self.tip_load_N
+        before = self.feed_forward(self._k_ref)
+        self.tip_load_N = load + weight_N * np.asarray(gravity_base, dtype=float)
+        try:
+            change = self.feed_forward(self._k_ref) - before
+        finally:
+            self.tip_load_N = load
+        self._integral_k += self._pinv_a @ change
 
     def _reference(self, k_goal: np.ndarray, k: np.ndarray, dt_s: float) -> np.ndarray:
         """The goal approached at ``reference_rate_deg_s`` per segment (a ramp from where the arm was when the

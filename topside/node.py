@@ -31,6 +31,7 @@ from topside.controllers import make_controller
 from topside.estimation import EstimationError, Estimator
 from topside.events import Reporter
 from topside.hardware import ArmHardware
+from topside.landing import LandingDetector
 from topside.latency import LatencyMonitor
 from topside.load import LoadObserver
 from topside.safety import SafetyMachine
@@ -62,6 +63,7 @@ class TopsideNode:
         self.supervisor = TensionSupervisor(config.limits, self.geometry.n_tendons, config.control.alpha_m_per_N)
         self.load = LoadObserver(self.geometry, config.model, config.load, self.reporter,
                                  imu_from_end_m=config.shape.imu_from_end_m)
+        self.landing = LandingDetector(self.geometry, config.load, 1.0 / config.control.rate_hz, self.reporter)
         self.zeroing = ZeroProcedure(config, self.hardware, self.reporter)
         self.hardware.on_zero_shifted = lambda now_s: self.zeroing.save(now_s, self.estimator)
         self.guard = ReplayGuard(self.reporter)
@@ -258,7 +260,9 @@ class TopsideNode:
         self.commands.goal.q = zeroed.q.copy()
         if zeroed.fresh:
             self.controller.reset(self.hardware.tensions)
+            self.landing.forget()
         self.supervisor.reset()  # a saved zero: the controller warm-starts on ACTIVE
+        self.landing.reset()
         self.safety.zeroed = True
         self.zeroing.announce(now_s, zeroed)
 
@@ -276,6 +280,11 @@ class TopsideNode:
             self.controller.set_gravity(self.estimator.gravity_in_base(self._base_quat))
         if ahead:
             self.controller.set_tip_load(self._observe_load(now_s, dt))
+        if self.landing.enabled:
+            gravity = self.estimator.gravity_in_base(self._base_quat)
+            weight_N = self.landing.update(now_s, self.q, self.commands.goal.q, gravity, dt)
+            if weight_N:
+                self.controller.kick(self.config.load.landing_gain * weight_N, gravity)
         held = self.commands.model.motors_held  # a compass swing: the servos hold the arm, not the loop
         if self._held_for_swing and not held:  # control takes over where the servos held it
             self.controller.resume(self.q.copy(), self.hardware.l_cmd.copy())
@@ -360,6 +369,7 @@ class TopsideNode:
                             force=True)
         if transition.after == "ACTIVE":
             self._last_control_s = None
+            self.landing.reset()
             if self.q_valid:
                 self.controller.resume(self.q.copy(), self.hardware.l_cmd)
 

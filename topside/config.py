@@ -168,9 +168,10 @@ class LoadConfig:
     afterwards; no payload lands or leaves meanwhile (0 = no tare). A payload that lands this soon after a new
     goal is taken for model error. At 5 s the calibrated pitched bead arm, still settling, announced a 0.13 kg
     payload that was not there (docs/EXPERIMENTS.md)."""
-    landing_fit_s: float = 0.0
+    landing_fit_s: float = 0.1
     """The landing detector (topside/landing.py): how long after a tip load lands (or leaves) its weight is read
-    from the arm's first answer and the improved law's integral given the tendon change that holds it (0 = off)."""
+    from the arm's first answer and the improved law's integral given the tendon change that holds it (0 = off).
+    On the bead twin it cuts the 300 g peak from 15.8 to 9.7 deg of segment 1's curvature (docs/EXPERIMENTS.md)."""
     landing_response: tuple = ()
     """The arm's first answer to a tip weight, one row per control period after the landing, one number per
     segment: the curvature along the weight's moment on that segment, rad per N m (measured by ``python -m

@@ -113,6 +113,13 @@ def test_a_motion_the_response_does_not_explain_is_not_a_weight():
     assert _run(detector, ks) == []
 
 
+def test_a_non_finite_estimate_tells_nothing():
+    detector, geometry, _ = _detector()
+    ks, landed = _held_then(detector, geometry, 2.57)
+    ks[landed + 2] = np.full(6, np.nan)
+    assert _run(detector, ks) == []
+
+
 def test_a_load_leaves_only_as_much_as_landed():
     detector, geometry, events = _detector()
     ks, _ = _held_then(detector, geometry, -2.57)

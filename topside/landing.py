@@ -147,8 +147,8 @@ class LandingDetector:
             return 0.0
         weight, fit = _best_fit(self._ring, self._calm_runs, newest, self._pattern_at(self._k_d, gravity),
                                 BASELINE_SAMPLES, self.fit_samples, self._calm_needed)
-        if abs(weight) < self.config.landing_min_N or fit < self.config.landing_min_fit:
-            return 0.0
+        if not (abs(weight) >= self.config.landing_min_N and fit >= self.config.landing_min_fit):
+            return 0.0  # (a NaN in the estimate fails both: nothing is told)
         if weight < 0.0:  # a load cannot leave that did not land: at most what was told landed
             if self.carried_N <= 0.0:
                 return 0.0

@@ -347,10 +347,8 @@ class TopsideConfig:
                "landing_min_N > 0")
         _check(0.0 <= self.load.landing_min_fit <= 1.0 and 0.0 <= self.load.landing_gain <= 2.0, "load",
                "landing_min_fit must lie in [0, 1] and landing_gain in [0, 2]")
-        _check(all(isinstance(row, (list, tuple)) and len(row) == n
-                   and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in row)
-                   for row in self.load.landing_response), "load.landing_response",
-               f"needs rows of {n} finite numbers (one per segment)")
+        response_error = landing_response_error(self.load.landing_response, n)
+        _check(response_error is None, "load.landing_response", response_error or "")
         _check(self.shape.model in SHAPE_MODELS, "shape.model", f"must be one of {', '.join(SHAPE_MODELS)}")
         _check(self.shape.heading_offset_max_deg >= 0 and self.shape.heading_spread_max_deg >= 0, "shape",
                "heading_offset_max_deg and heading_spread_max_deg must be >= 0")
@@ -375,6 +373,19 @@ class TopsideConfig:
         _check(lim.step_max_m > 0 and lim.travel_max_m > 0, "limits", "step_max_m and travel_max_m must be > 0")
         _check(self.safety.imu_stale_s > 0, "safety.imu_stale_s", "must be > 0")
         return self
+
+
+def landing_response_error(rows: Any, n_segments: int) -> str | None:
+    """What is wrong with a ``load.landing_response`` for an arm of ``n_segments`` (None: nothing; empty is the
+    default arm's): rows of one finite number per segment."""
+    if not isinstance(rows, (list, tuple)) or not all(isinstance(row, (list, tuple)) for row in rows):
+        return "must be a list of rows of numbers"
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for row in rows for v in row):
+        return "must be a list of rows of numbers"
+    if any(len(row) != n_segments or not all(math.isfinite(v) for v in row) for row in rows):
+        shape = sorted({len(row) for row in rows})
+        return f"needs rows of {n_segments} finite numbers (one per segment), got rows of {shape}"
+    return None
 
 
 def _check(ok: bool, key: str, text: str) -> None:

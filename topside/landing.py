@@ -50,7 +50,7 @@ import numpy as np
 from numba import njit
 
 from pcc.geometry import ArmGeometry, to_kappa
-from topside.config import LoadConfig
+from topside.config import LoadConfig, landing_response_error
 
 LANDING_RESPONSE_PAPER_ARM = (
     (-0.000428, 0.001622, -0.0003659),
@@ -234,14 +234,10 @@ def landing_response(load: LoadConfig, n_segments: int) -> np.ndarray | None:
     None (nothing to tell a landing by) for another arm without one. ValueError names a malformed one."""
     if not load.landing_response:
         return np.array(LANDING_RESPONSE_PAPER_ARM) if n_segments == len(LANDING_RESPONSE_PAPER_ARM[0]) else None
-    try:
-        response = np.array(load.landing_response, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError("load.landing_response: must be a list of rows of numbers") from None
-    if response.ndim != 2 or response.shape[1] != n_segments or not np.all(np.isfinite(response)):
-        raise ValueError(f"load.landing_response: needs rows of {n_segments} finite numbers (one per segment), "
-                         f"got shape {response.shape}")
-    return response
+    error = landing_response_error(load.landing_response, n_segments)
+    if error is not None:
+        raise ValueError(f"load.landing_response: {error}")
+    return np.array(load.landing_response, dtype=float)
 
 
 def response_from_samples(geometry: ArmGeometry, k_d: np.ndarray, gravity: np.ndarray,

@@ -58,6 +58,11 @@ RIDGE_N = 0.05
 """Ridge weight of the tip-force fit, relative to the largest squared singular value of ``J_tip``."""
 
 
+def buoyancy_factor(density_kg_m3: float) -> float:
+    """A payload's weight in water over its weight in air, ``1 - rho_water / rho``: 0.873 for steel."""
+    return 1.0 - WATER_DENSITY_KG_M3 / density_kg_m3
+
+
 @dataclass
 class LoadEstimate:
     """What the observer says: the payload mass (kg) and its unit force direction in the base frame, the
@@ -85,7 +90,7 @@ class LoadObserver:
         self._n = n
         self._a_t = np.array(geometry.tendon_jacobian_kappa()).T  # (2n, n n_t)
         self._stiffness = np.repeat(np.asarray(model.bending_stiffness_Nm_per_rad, dtype=float), 2)
-        self._buoyancy = 1.0 - WATER_DENSITY_KG_M3 / model.payload_density_kg_m3
+        self._buoyancy = buoyancy_factor(model.payload_density_kg_m3)
         self._weights = np.asarray(model.segment_wet_weight_N, dtype=float)
         self.gravity = np.array([0.0, 0.0, -1.0])
         self.estimate = LoadEstimate(disturbance_Nm=np.zeros(2 * n))
@@ -212,4 +217,4 @@ def tip_force_generalised(geometry: ArmGeometry, k: np.ndarray, force_N: np.ndar
     return jac.T @ np.asarray(force_N, dtype=float)
 
 
-__all__ = ["LoadEstimate", "LoadObserver", "tip_force_generalised"]
+__all__ = ["LoadEstimate", "LoadObserver", "buoyancy_factor", "tip_force_generalised"]

@@ -276,12 +276,14 @@ class TopsideNode:
         # the observer runs after the goals are written (the same inputs, so the same estimate), off the path
         # from the IMU batch to the servos.
         ahead = self.config.load.feedforward
-        if self.config.control.tip_weight_filter_s > 0.0:  # the only user of the law's gravity
-            self.controller.set_gravity(self.estimator.gravity_in_base(self._base_quat))
+        tip_weight = self.config.control.tip_weight_filter_s > 0.0  # the only user of the law's gravity
+        if tip_weight or self.landing.enabled:
+            gravity = self.estimator.gravity_in_base(self._base_quat)
+        if tip_weight:
+            self.controller.set_gravity(gravity)
         if ahead:
             self.controller.set_tip_load(self._observe_load(now_s, dt))
         if self.landing.enabled:
-            gravity = self.estimator.gravity_in_base(self._base_quat)
             weight_N = self.landing.update(now_s, self.q, self.commands.goal.q, gravity, dt)
             if weight_N:
                 self.controller.kick(self.config.load.landing_gain * weight_N, gravity)

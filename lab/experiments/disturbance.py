@@ -72,14 +72,16 @@ def _deviation_deg(system, q_d: np.ndarray) -> np.ndarray:
     return np.degrees(np.abs(m.config_error(np.asarray(system.twin.q)[None], q_d[None])[0])).reshape(-1)
 
 
-def _held_system(plant, controller: str, config_file: str | None = None, zero_level: bool = False):
+def _held_system(plant, controller: str, config_file: str | None = None, zero_level: bool = False, *,
+                 config=None):
     """A lockstep system holding q_d under control after ``LOCKED_SETTLE_S``, and ``q_d``; ``zero_level``: zeroed
-    with the vehicle level, then tilted to the plant's attitude, as the experiments' driver does."""
+    with the vehicle level, then tilted to the plant's attitude, as the experiments' driver does. ``config`` (a
+    ``TopsideConfig``) in place of ``config_file``."""
     from lab.experiments.vehicle import starting_plant, tilt_to
     from lab.harness import LockstepSystem
     from topside.config import load_config
 
-    config = load_config(config_file).replace(control={"controller": controller})
+    config = (config or load_config(config_file)).replace(control={"controller": controller})
     q_d = disturbance_q()
     system = LockstepSystem(config, starting_plant(plant, zero_level))
     try:

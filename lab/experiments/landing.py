@@ -17,11 +17,10 @@ import dataclasses
 
 import numpy as np
 
-from lab.experiments.disturbance import LOCKED_SETTLE_S
-from lab.experiments.postures import disturbance_q
+from lab.experiments.disturbance import _held_system
 from pcc.geometry import to_kappa
 from topside.landing import BASELINE_SAMPLES, response_from_samples
-from topside.load import G_M_S2, WATER_DENSITY_KG_M3
+from topside.load import G_M_S2, buoyancy_factor
 
 MASS_KG = 0.3
 ROWS = 15
@@ -29,23 +28,16 @@ ROWS = 15
 
 def measure(plant, config, rows: int = ROWS, mass_kg: float = MASS_KG) -> np.ndarray:
     """``a_i(t)`` (rows, n) on one plant: the mean answer of the topside's estimate to ``mass_kg`` landing."""
-    from lab.harness import LockstepSystem
-
-    config = config.replace(control={"controller": "improved"}, load={"landing_fit_s": 0.0})
-    q_d = disturbance_q()
-    with LockstepSystem(config, plant) as system:
-        system.run_for(3.0)
-        system.goto_config(q_d)
-        system.run_for(LOCKED_SETTLE_S)
+    system, q_d = _held_system(plant, "improved", config=config.replace(load={"landing_fit_s": 0.0}))
+    with system:
         trace = system.trace
         start = len(trace.q)
         system.sim_command("payload", mass_kg=mass_kg)
-        period_s = 1.0 / system.config.control.rate_hz
-        system.run_for((rows + 0.5) * period_s)
+        system.run_for((rows + 0.5) / system.config.control.rate_hz)
         k = np.array([to_kappa(q).reshape(-1) for q in trace.q[start - BASELINE_SAMPLES:start + rows]])
-        gravity = system.topside.estimator.gravity_in_base(system.topside._base_quat)
+        gravity = system.topside.load.gravity  # the base IMU's, as the load observer took it this cycle
         geometry = system.config.geometry
-    weight_N = mass_kg * G_M_S2 * (1.0 - WATER_DENSITY_KG_M3 / config.model.payload_density_kg_m3)
+    weight_N = mass_kg * G_M_S2 * buoyancy_factor(config.model.payload_density_kg_m3)
     per_N = (k[BASELINE_SAMPLES:] - k[:BASELINE_SAMPLES].mean(axis=0)) / weight_N
     return response_from_samples(geometry, to_kappa(q_d), gravity, per_N)
 

@@ -88,6 +88,10 @@ def test_short_disturbance_run_reports_the_locked_sag_the_oracle_and_the_slip_qu
     # Servos sent to the loaded goals at the instant the load lands do better than locked ones, never worse.
     oracle = d["feedforward_oracle"]["max_deviation_deg"]
     assert max(oracle) < max(worst) and "feed-forward oracle" in (out / "report.md").read_text()
+    # ... watched for one phase of the run (18 s / 3 = 6 s), its recovery and residual beside the law's.
+    assert d["feedforward_oracle"]["watch_s"] == 6.0
+    assert len(d["oracle_kappa_recovery_s"]) == len(d["oracle_kappa_residual_deg"]) == 3
+    assert _finite(d["oracle_kappa_residual_deg"]) and "oracle, recovery to 1 deg" in (out / "report.md").read_text()
     # The payload loads the proximal tendons, and their friction with them: the stick-slip jump of segments 1
     # and 2 grows under it (segment 3 carries little of it). As phi at theta_d = 10 deg, segment 2's is large.
     quantum = d["feedforward_oracle"]["slip_quantum_deg"]

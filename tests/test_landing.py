@@ -209,3 +209,51 @@ def test_on_the_bead_twin_300_g_landing_is_told_and_held_with_half_the_sag_or_le
             assert last["weight_N"] == pytest.approx(0.3 * 9.80665 * (1 - 1000 / 7850), rel=0.3)
     assert peaks[0.1][0] < peaks[0.0][0] / 2, peaks
     assert peaks[0.1][0] < 7.0, peaks
+
+
+@pytest.mark.slow
+def test_on_the_bead_twin_the_arm_stiffens_while_it_carries_300_g_and_its_antagonists_stay_taut():
+    # Measured (docs/EXPERIMENTS.md): over the 4 s after the landing some tendon of segment 1 or 2 reads below
+    # 0.5 N 64 % of the time at the pretension of 1.5 N alone, 20-26 % with 1.5 N more while the load is carried.
+    from lab.experiments.disturbance import _held_system
+    from sim.plant import Plant
+    from topside.config import TopsideConfig
+
+    slack = {}
+    for carry_N in (0.0, TopsideConfig().load.carry_pretension_N):
+        config = TopsideConfig().replace(load={"carry_pretension_N": carry_N})
+        system, _ = _held_system(Plant(), "improved", config=config)
+        with system:
+            system.sim_command("payload", mass_kg=0.3)
+            least = []
+            for _ in range(400):  # the twin's 10 ms steps
+                system.runner.step()
+                least.append(np.asarray(system.topside.hardware.tensions, dtype=float).reshape(3, 4).min(axis=1))
+            stiffened = system.topside.controller.carry_pretension_N
+        slack[carry_N] = (np.array(least)[:, :2] < 0.5).mean(axis=0)
+        assert stiffened == carry_N  # told landed, so carried
+    assert np.all(slack[1.5] < 0.5 * slack[0.0]), slack
+
+
+def test_carrying_lasts_while_a_told_load_is_on_and_carry_hold_s_after_it_is_told_gone():
+    detector, geometry, _ = _detector(carry_hold_s=8.0)
+    ks, landed = _held_then(detector, geometry, 2.57)
+    assert not detector.carrying(0.0)
+    [(cycle, w)] = _run(detector, ks)
+    assert detector.carrying(cycle * PERIOD_S)
+    # The law brings the arm back to the goal under it; later the same load is told gone.
+    k_d = to_kappa(Q_D).reshape(-1)
+    back = [k_d] * int(4.5 / PERIOD_S) + [k_d - w * h for h in _pattern(geometry, 15)]
+    t0_s = 100.0
+    [(left_cycle, left)] = _run(detector, back, t0_s=t0_s)
+    assert left == pytest.approx(-w) and detector.carried_N == pytest.approx(0.0, abs=1e-9)
+    gone_s = t0_s + left_cycle * PERIOD_S
+    assert detector.carrying(gone_s + 7.9) and not detector.carrying(gone_s + 8.1)
+    # A new zero: nothing carried, nothing held on.
+    detector.carried_N = 2.0
+    detector.forget()
+    assert not detector.carrying(gone_s)
+    # Off with the detector.
+    off, _, _ = _detector(landing_fit_s=0.0)
+    off.carried_N = 2.0
+    assert not off.carrying(0.0)

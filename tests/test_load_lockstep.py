@@ -68,7 +68,8 @@ def _recording(seed: int) -> Recording:
 def test_the_disturbance_report_has_the_curvature_vector_and_payload_keys(tmp_path):
     trials = [disturbance.measure(_recording(seed)) for seed in (1, 2)]
     d = disturbance.combine(trials)
-    oracle = {"kappa_max_deviation_deg": [1.0, 0.5, 0.2], "max_deviation_deg": [0.0] * 6}
+    oracle = {"kappa_max_deviation_deg": [1.0, 0.5, 0.2], "max_deviation_deg": [0.0] * 6,
+              "kappa_recovery_s": [2.0, None, 0.0], "kappa_residual_deg": [0.3, 0.1, 0.1]}
     disturbance.attach_baselines(d, {"feedforward_oracle": oracle})
     path = report.write_json({"disturbance": d}, tmp_path)
     got = json.loads(path.read_text())["disturbance"]
@@ -80,3 +81,4 @@ def test_the_disturbance_report_has_the_curvature_vector_and_payload_keys(tmp_pa
     assert got["push_kappa_recovery_s"] == 0.0  # back within 1 deg when each push ends
     assert abs(got["payload_estimate_error_pct"] - 100.0 * 0.01 / 0.3) < 1e-6
     assert got["oracle_kappa_max_deviation_deg"] == [1.0, 0.5, 0.2]
+    assert got["oracle_kappa_recovery_s"] == [2.0, None, 0.0] and got["oracle_kappa_residual_deg"] == [0.3, 0.1, 0.1]

@@ -91,7 +91,8 @@ class ControlConfig:
     tip_weight_max_N: float = 15.0
     """Improved: anti-windup bound of the tip-weight integral, either sign."""
     pretension_N: float = 1.5
-    """Improved: target of each segment's least-loaded tendon (pretension shifting)."""
+    """Improved: target of each segment's least-loaded tendon (pretension shifting); raised while a tip load is
+    carried (``load.carry_pretension_N``)."""
     pretension_gain_m_per_N_s: float = 0.002
     """Improved: rate of the common-mode length shift per newton of pretension error."""
 
@@ -191,6 +192,17 @@ class LoadConfig:
     """The share of the announced weight the kick holds (the integral takes the rest). Below 1: the nominal
     tendon stiffness is about 0.6 of what the bead twin's tendons stretch under a load (docs/EXPERIMENTS.md), so
     the nominal statics over-pull by 1 / 0.6."""
+    carry_pretension_N: float = 1.5
+    """While a tip load the detector told is carried (what it told landed, less what it told left, at least
+    ``landing_min_N``), every segment's least-loaded tendon is held this much above ``control.pretension_N``
+    (co-contraction; 0 = off) ..."""
+    carry_hold_s: float = 8.0
+    """... and for this long after the load is told gone. A tip load takes the antagonists of the tendons that
+    hold it slack while the pretension shifting catches up (4.6 mm of common mode on segment 1 under 300 g on the
+    bead twin): over the 4 s after a 300 g landing some tendon of segment 1 or 2 read below 0.5 N 64 % of the time
+    at 1.5 N, 20-26 % at 3 N. Over 12 disturbance trials on the bead twin's default plant it halves the median
+    300 g recovery (docs/EXPERIMENTS.md). Not raised for good: at 3 N throughout, the PCC twin's friction, which
+    grows with the tendon load, put its Table I worst from 0.56 to 0.73 deg."""
 
 
 @dataclass(frozen=True)
@@ -347,6 +359,8 @@ class TopsideConfig:
                "landing_min_N > 0")
         _check(0.0 <= self.load.landing_min_fit <= 1.0 and 0.0 <= self.load.landing_gain <= 2.0, "load",
                "landing_min_fit must lie in [0, 1] and landing_gain in [0, 2]")
+        _check(0.0 <= self.load.carry_pretension_N <= self.limits.tau_max_N and self.load.carry_hold_s >= 0, "load",
+               "carry_pretension_N must lie in [0, limits.tau_max_N] and carry_hold_s be >= 0")
         response_error = landing_response_error(self.load.landing_response, n)
         _check(response_error is None, "load.landing_response", response_error or "")
         _check(self.shape.model in SHAPE_MODELS, "shape.model", f"must be one of {', '.join(SHAPE_MODELS)}")

@@ -11,7 +11,7 @@ curvature vector ``k = theta (cos phi, sin phi)`` (no singularity at theta = 0 n
 a feed-forward from the nominal tendon map and statics, proportional and integral action with
 anti-windup, a tip-weight mode (the error along the bend a tip weight gives the arm, held through the
 feed-forward's statics), and a per-segment common-mode shift that holds each segment's least-loaded tendon
-at a pretension (raised on request to stiffen the arm by co-contraction).
+at a pretension (raised to stiffen the arm by co-contraction: on request, and while a tip load is carried).
 """
 
 from __future__ import annotations
@@ -48,6 +48,8 @@ class Controller:
         n, n_t = geometry.n_segments, geometry.tendons_per_segment
         self._segment_of_tendon = np.repeat(np.arange(n), n_t)
         self.extra_pretension_N = np.zeros(n)
+        self.carry_pretension_N = 0.0
+        """Added to every segment's pretension while a told tip load is carried (``set_carry_pretension``)."""
         self.tip_load_N = np.zeros(3)
         """A tip force (base frame, N) the feed-forward holds the goal against (the load observer's payload)."""
         self.saturated = np.zeros(n * n_t, dtype=bool)
@@ -85,6 +87,11 @@ class Controller:
         have moved to ``q``. A warm start there, so nothing jumps (its effect after a tendon cut is measured
         in docs/EXPERIMENTS.md)."""
         self.warm_start(q, l_cmd)
+
+    def set_carry_pretension(self, pretension_N: float) -> None:
+        """Stiffen every segment by ``pretension_N`` more pretension while a tip load is carried (the landing
+        detector's, ``load.carry_pretension_N``), on top of the operator's ``set_stiffness``; 0: not carrying."""
+        self.carry_pretension_N = max(float(pretension_N), 0.0)
 
     def set_stiffness(self, extra_pretension_N: np.ndarray) -> None:
         """Raise the pretension of each segment's tendons together (co-contraction), newtons."""
@@ -313,8 +320,9 @@ class ImprovedController(Controller):
         # the target; lengthen them together if its most-loaded one nears tau_max.
         n_t = self.geometry.tendons_per_segment
         t = np.ascontiguousarray(tensions_N, dtype=float).reshape(-1, n_t)
-        _shift_common(self._common_m, t, c.pretension_N + self.extra_pretension_N, c.pretension_gain_m_per_N_s * dt_s,
-                      self.limits.tau_warn_N, self.limits.travel_max_m)
+        target_N = c.pretension_N + self.extra_pretension_N + self.carry_pretension_N
+        _shift_common(self._common_m, t, target_N, c.pretension_gain_m_per_N_s * dt_s, self.limits.tau_warn_N,
+                      self.limits.travel_max_m)
         pattern = np.minimum(t, np.roll(t, n_t // 2, axis=1)) if self._least else t
         self._balance_m += c.pretension_gain_m_per_N_s * dt_s * (pattern @ self._balance.T)
         clip(self._balance_m, -self.limits.travel_max_m, self.limits.travel_max_m, out=self._balance_m)

@@ -22,7 +22,9 @@ puts the tendon change that holds its goal under ``landing_gain w`` into its int
 (``ImprovedController.kick``), so the servos start reeling in a tenth of a second after the landing, and the
 integral and the statics then take over as before. A release is the same with ``w < 0``, but no more than what
 was told landed (``carried_N``): a load cannot leave that did not land, so the end of an upward push, or a slip
-after a release, is not taken for one.
+after a release, is not taken for one. While a told load is carried, and for ``load.carry_hold_s`` after it is
+told gone, the law holds every segment's pretension ``load.carry_pretension_N`` higher (``carrying``): the
+antagonists of the tendons that hold the load stay taut instead of going slack (docs/EXPERIMENTS.md).
 
 It is armed only at a held goal (unchanged for ``landing_after_s``, counted again after each announcement)
 where the arm was calm before the hypothesised change: every segment's curvature within ``landing_calm_deg``
@@ -117,6 +119,8 @@ class LandingDetector:
         """The last announcement: time, weight (N), R^2."""
         self.carried_N = 0.0
         """What the announcements since the zero add up to: the tip weight told landed and not yet left."""
+        self._left_s: float | None = None
+        """When the last announcement took ``carried_N`` below ``landing_min_N`` (``carrying`` holds on after it)."""
 
     def reset(self) -> None:
         """Forget what was seen (the estimate went invalid, the law stopped); what is carried stays."""
@@ -126,6 +130,16 @@ class LandingDetector:
         """A new zero (the law's integral starts from nothing): nothing is carried either."""
         self.reset()
         self.carried_N = 0.0
+        self._left_s = None
+
+    def carrying(self, now_s: float) -> bool:
+        """Whether a told tip load is carried (``carried_N`` at least ``landing_min_N``), or was until less than
+        ``load.carry_hold_s`` ago: while it is, the improved law stiffens the arm (``load.carry_pretension_N``)."""
+        if not self.enabled:
+            return False
+        if self.carried_N >= self.config.landing_min_N:
+            return True
+        return self._left_s is not None and now_s - self._left_s < self.config.carry_hold_s
 
     def update(self, now_s: float, q: np.ndarray, goal_q: np.ndarray, gravity: np.ndarray, dt_s: float) -> float:
         if not self.enabled:
@@ -153,7 +167,12 @@ class LandingDetector:
             if self.carried_N <= 0.0:
                 return 0.0
             weight = max(weight, -self.carried_N)
+        carried_before = self.carried_N >= self.config.landing_min_N
         self.carried_N += weight
+        if self.carried_N >= self.config.landing_min_N:
+            self._left_s = None
+        elif carried_before:
+            self._left_s = now_s
         # One announcement per change: then the goal counts as new (``landing_after_s`` again, calm again).
         self._held_s = 0.0
         self.reset()

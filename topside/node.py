@@ -287,6 +287,8 @@ class TopsideNode:
             weight_N = self.landing.update(now_s, self.q, self.commands.goal.q, gravity, dt)
             if weight_N:
                 self.controller.kick(self.config.load.landing_gain * weight_N, gravity)
+            carrying = self.landing.carrying(now_s)
+            self.controller.set_carry_pretension(self.config.load.carry_pretension_N if carrying else 0.0)
         held = self.commands.model.motors_held  # a compass swing: the servos hold the arm, not the loop
         if self._held_for_swing and not held:  # control takes over where the servos held it
             self.controller.resume(self.q.copy(), self.hardware.l_cmd.copy())

@@ -64,7 +64,9 @@ LOCKED_WATCH_S = 1.0
 
 
 ORACLE_HOLD_S = 25.0
-ORACLE_WATCH_S = 3.0
+ORACLE_WATCH_S = 15.0
+"""How long the oracle is watched after the landing: one phase of the default disturbance run (45 s dwell / 3), so
+that its recovery and residual stand beside the law's."""
 
 
 def _deviation_deg(system, q_d: np.ndarray) -> np.ndarray:
@@ -144,12 +146,15 @@ def locked_motor_baseline(plant, controller: str = "improved", mass_kg: float = 
 
 
 def feedforward_oracle(plant, controller: str = "improved", mass_kg: float = LOCKED_MASS_KG,
-                       config_file: str | None = None, zero_level: bool = False) -> dict:
+                       config_file: str | None = None, zero_level: bool = False,
+                       watch_s: float = ORACLE_WATCH_S) -> dict:
     """The best these servos can do against the payload: hold q_d with ``mass_kg`` attached for
     ``ORACLE_HOLD_S`` and keep the servo goals it ends at; release it and hold again; then stop the topside and,
     at the instant the mass is attached once more, send every servo straight to the kept goals (it moves at its
     profile limits). No feedback law can answer sooner than that, nor know the load better; its max deviation
-    over ``ORACLE_WATCH_S`` is what a law could reach at best with these servos, in lockstep."""
+    over ``watch_s`` (a phase of the run) is what a law could reach at best with these servos, in lockstep. Its
+    recovery within ``RECOVERED_DEG`` and residual (RMS of the last 5 s) are measured as the law's are: what the
+    arm does under the best step of its servo goals, no feedback to take out what friction holds it off by."""
     system, q_d = _held_system(plant, controller, config_file, zero_level)
     with system:
         ids = list(system.config.servo.ids)
@@ -166,10 +171,13 @@ def feedforward_oracle(plant, controller: str = "improved", mass_kg: float = LOC
         system.paused.add("topside")
         system.sim_command("payload", mass_kg=mass_kg)
         system.servo_bus.write_goal_ticks(loaded)
-        t, dev, kappa = _watch(system, q_d, ORACLE_WATCH_S)
-    return {"mass_kg": mass_kg, "watch_s": ORACLE_WATCH_S, "hold_s": ORACLE_HOLD_S, "zeroed_level": zero_level,
+        t, dev, kappa = _watch(system, q_d, watch_s)
+    steady = m.steady_mask(t, float(t[-1]) + 1e-9)
+    return {"mass_kg": mass_kg, "watch_s": watch_s, "hold_s": ORACLE_HOLD_S, "zeroed_level": zero_level,
             "max_deviation_deg": dev.max(axis=0).tolist(),
             "kappa_max_deviation_deg": kappa.max(axis=0).tolist(),
+            "kappa_recovery_s": _recovery(t, kappa, 0.0),
+            "kappa_residual_deg": [float(v) for v in m.rms(kappa[steady])],
             "at_s": [float(t[j]) for j in dev.argmax(axis=0)],
             "held_under_load_deg": held_loaded.tolist(),
             "hold_mode": hold_mode, "hold_causes": hold_causes,
@@ -292,8 +300,11 @@ def combine(trials: list[dict]) -> dict:
 
 def attach_baselines(dist: dict, baselines: dict) -> None:
     """Put the locked-motor and oracle baselines into a run's ``disturbance`` object, with the oracle's
-    curvature-vector figure beside the run's own (``oracle_kappa_max_deviation_deg``)."""
+    curvature-vector figures beside the run's own (``oracle_kappa_max_deviation_deg``, ``oracle_kappa_recovery_s``,
+    ``oracle_kappa_residual_deg``)."""
     dist.update(baselines)
     oracle = baselines.get("feedforward_oracle")
     if oracle is not None:
-        dist["oracle_kappa_max_deviation_deg"] = oracle["kappa_max_deviation_deg"]
+        for name in ("kappa_max_deviation_deg", "kappa_recovery_s", "kappa_residual_deg"):
+            if name in oracle:
+                dist[f"oracle_{name}"] = oracle[name]

@@ -197,7 +197,12 @@ def _run_markdown(run: dict) -> list[str]:
                       "| residual, RMS of last 5 s (deg) | " + " | ".join(_f(v) for v in d["kappa_residual_deg"])
                       + " |",
                       *([f"| feed-forward oracle, max deviation (deg){oracle_note} | "
-                         + " | ".join(_f(v) for v in oracle_k) + " |"] if oracle_k else []), "",
+                         + " | ".join(_f(v) for v in oracle_k) + " |"] if oracle_k else []),
+                      *([f"| feed-forward oracle, recovery to 1 deg (s){oracle_note} | "
+                         + " | ".join("never" if v is None else _f(v, 1) for v in d["oracle_kappa_recovery_s"]) + " |",
+                         f"| feed-forward oracle, residual (deg){oracle_note} | "
+                         + " | ".join(_f(v) for v in d["oracle_kappa_residual_deg"]) + " |"]
+                        if d.get("oracle_kappa_recovery_s") else []), "",
                       "After the pushes (from each push's end), worst over pushes and segments: recovery to 1 deg "
                       + ("never" if d.get("push_kappa_recovery_s") is None else f"{d['push_kappa_recovery_s']:.1f} s")
                       + ". The topside's payload estimate 2 s after the 300 g lands: "

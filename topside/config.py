@@ -200,9 +200,9 @@ class LoadConfig:
     """... and for this long after the load is told gone. A tip load takes the antagonists of the tendons that
     hold it slack while the pretension shifting catches up (4.6 mm of common mode on segment 1 under 300 g on the
     bead twin): over the 4 s after a 300 g landing some tendon of segment 1 or 2 read below 0.5 N 64 % of the time
-    at 1.5 N, 20-26 % at 3 N. Over 12 disturbance trials on the bead twin's default plant it halves the median
-    300 g recovery (docs/EXPERIMENTS.md). Not raised for good: at 3 N throughout, the PCC twin's friction, which
-    grows with the tendon load, put its Table I worst from 0.56 to 0.73 deg."""
+    at 1.5 N, 20-26 % at 3 N. Over 12 disturbance trials on the bead twin's default plant the median 300 g recovery
+    went 9.7 / 9.5 / 5.1 -> 4.2 / 6.5 / 4.7 s (docs/EXPERIMENTS.md). Not raised for good: at 3 N throughout, the
+    PCC twin's friction, which grows with the tendon load, put its Table I worst from 0.56 to 0.73 deg."""
 
 
 @dataclass(frozen=True)

@@ -185,9 +185,12 @@ class LoadConfig:
     """Armed once the goal has been held this long (and this long after each announcement) ..."""
     landing_calm_deg: float = 1.5
     """... where every segment's curvature was this close to the goal ..."""
-    landing_calm_s: float = 1.0
+    landing_calm_s: float = 2.0
     """... for this long before the change (a segment's stick-slip on the way back after a kick, read as a load
-    on the first tenth of a second's segment 3 alone, is not announced)."""
+    on the first tenth of a second's segment 3 alone, is not announced). At 1 s, in 12 disturbance trials on the
+    bead twin, the arm's hunting 4-6 s after a release was told twice as a load landing (1.6-1.7 N, R^2 0.60-0.61),
+    the wrong kick putting the arm 4.9 deg off; at 2 s neither was, and every real landing and release still was
+    (docs/EXPERIMENTS.md)."""
     landing_gain: float = 0.6
     """The share of the announced weight the kick holds (the integral takes the rest). Below 1: the nominal
     tendon stiffness is about 0.6 of what the bead twin's tendons stretch under a load (docs/EXPERIMENTS.md), so

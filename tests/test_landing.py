@@ -190,14 +190,14 @@ def test_the_kick_puts_the_feed_forwards_change_for_the_weight_into_the_integral
 
 @pytest.mark.slow
 def test_on_the_bead_twin_300_g_landing_is_told_and_held_with_half_the_sag_or_less(tmp_path):
-    from lab.experiments.disturbance import _held_system, _watch
+    from lab.experiments.disturbance import _watch, held_system
     from sim.plant import Plant
 
     peaks = {}
     for fit_s in (0.0, 0.1):
         toml = tmp_path / f"landing_{fit_s}.toml"
         toml.write_text(f"[load]\nlanding_fit_s = {fit_s}\n")
-        system, q_d = _held_system(Plant(), "improved", str(toml))
+        system, q_d = held_system(Plant(), "improved", str(toml))
         with system:
             system.sim_command("payload", mass_kg=0.3)
             start_s = system.runner.now_s
@@ -215,14 +215,14 @@ def test_on_the_bead_twin_300_g_landing_is_told_and_held_with_half_the_sag_or_le
 def test_on_the_bead_twin_the_arm_stiffens_while_it_carries_300_g_and_its_antagonists_stay_taut():
     # Measured (docs/EXPERIMENTS.md): over the 4 s after the landing some tendon of segment 1 or 2 reads below
     # 0.5 N 64 % of the time at the pretension of 1.5 N alone, 20-26 % with 1.5 N more while the load is carried.
-    from lab.experiments.disturbance import _held_system
+    from lab.experiments.disturbance import held_system
     from sim.plant import Plant
     from topside.config import TopsideConfig
 
     slack = {}
     for carry_N in (0.0, TopsideConfig().load.carry_pretension_N):
         config = TopsideConfig().replace(load={"carry_pretension_N": carry_N})
-        system, _ = _held_system(Plant(), "improved", config=config)
+        system, _ = held_system(Plant(), "improved", config=config)
         with system:
             system.sim_command("payload", mass_kg=0.3)
             least = []

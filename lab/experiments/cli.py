@@ -141,14 +141,13 @@ def run(which: str, controller: str, *, plant: Plant, plant_name: str, trials: i
     extras = {}
     if "disturbance" in experiments:
         from lab.experiments.disturbance import feedforward_oracle, locked_motor_baseline
-        from lab.experiments.runner import MIN_PHASE_S
 
         seeded = dataclasses.replace(plant, seed=seed)
         extras = {"locked_motors": functools.partial(locked_motor_baseline, seeded, config_file=config_file,
                                                      zero_level=zero_level),
                   "feedforward_oracle": functools.partial(feedforward_oracle, seeded, config_file=config_file,
                                                           zero_level=zero_level,
-                                                          watch_s=max(dwell_s / 3.0, MIN_PHASE_S))}
+                                                          watch_s=disturbance.phase_length_s(dwell_s))}
     yardstick_s = measure_yardstick_s()
     start = time.monotonic()
     try:

@@ -41,6 +41,14 @@ PAYLOAD_CHECK_S = 2.0
 """The payload estimate is judged this long after the payload lands or leaves."""
 
 
+MIN_PHASE_S = 6.0
+
+
+def phase_length_s(dwell_s: float) -> float:
+    """How long each phase of the run lasts at a dwell of ``dwell_s`` (a third of it, at least ``MIN_PHASE_S``)."""
+    return max(dwell_s / 3.0, MIN_PHASE_S)
+
+
 def windows(phase_s: float, seed: int, pushes: int = 4) -> list[Window]:
     q_d = tuple(disturbance_q().reshape(-1))
     rng = np.random.default_rng(seed)
@@ -74,7 +82,7 @@ def _deviation_deg(system, q_d: np.ndarray) -> np.ndarray:
     return np.degrees(np.abs(m.config_error(np.asarray(system.twin.q)[None], q_d[None])[0])).reshape(-1)
 
 
-def _held_system(plant, controller: str, config_file: str | None = None, zero_level: bool = False, *,
+def held_system(plant, controller: str, config_file: str | None = None, zero_level: bool = False, *,
                  config=None):
     """A lockstep system holding q_d under control after ``LOCKED_SETTLE_S``, and ``q_d``; ``zero_level``: zeroed
     with the vehicle level, then tilted to the plant's attitude, as the experiments' driver does. ``config`` (a
@@ -124,7 +132,7 @@ def locked_motor_baseline(plant, controller: str = "improved", mass_kg: float = 
     control, then stop the topside (every servo holds its last goal) and attach ``mass_kg`` at the tip.
     Reports the deviation per variable after one control period (what the arm does before a controller
     can have acted on the first sample of the load) and over ``LOCKED_WATCH_S``, in lockstep."""
-    system, q_d = _held_system(plant, controller, config_file, zero_level)
+    system, q_d = held_system(plant, controller, config_file, zero_level)
     with system:
         period_s = 1.0 / system.config.control.rate_hz
         before = _deviation_deg(system, q_d)
@@ -155,7 +163,7 @@ def feedforward_oracle(plant, controller: str = "improved", mass_kg: float = LOC
     over ``watch_s`` (a phase of the run) is what a law could reach at best with these servos, in lockstep. Its
     recovery within ``RECOVERED_DEG`` and residual (RMS of the last 5 s) are measured as the law's are: what the
     arm does under the best step of its servo goals, no feedback to take out what friction holds it off by."""
-    system, q_d = _held_system(plant, controller, config_file, zero_level)
+    system, q_d = held_system(plant, controller, config_file, zero_level)
     with system:
         ids = list(system.config.servo.ids)
         quantum_unloaded = _slip_quantum_deg(system)

@@ -17,7 +17,7 @@ import dataclasses
 
 import numpy as np
 
-from lab.experiments.disturbance import _held_system
+from lab.experiments.disturbance import held_system
 from pcc.geometry import to_kappa
 from topside.landing import BASELINE_SAMPLES, response_from_samples
 from topside.load import G_M_S2, buoyancy_factor
@@ -28,7 +28,7 @@ ROWS = 15
 
 def measure(plant, config, rows: int = ROWS, mass_kg: float = MASS_KG) -> np.ndarray:
     """``a_i(t)`` (rows, n) on one plant: the mean answer of the topside's estimate to ``mass_kg`` landing."""
-    system, q_d = _held_system(plant, "improved", config=config.replace(load={"landing_fit_s": 0.0}))
+    system, q_d = held_system(plant, "improved", config=config.replace(load={"landing_fit_s": 0.0}))
     with system:
         trace = system.trace
         start = len(trace.q)

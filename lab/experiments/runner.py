@@ -24,7 +24,6 @@ from topside.config import load_config
 EXPERIMENTS = ("posture", "task", "disturbance")
 ZERO_OVERHEAD_S = 4.0
 """Virtual seconds of zeroing and settling before the first window (for the progress estimate)."""
-MIN_PHASE_S = 6.0
 
 
 @dataclass(frozen=True)
@@ -73,7 +72,7 @@ def plan(spec: JobSpec, geometry: ArmGeometry | None = None) -> list[Window]:
     if spec.experiment == "task":
         return task.windows(spec.dwell_s, geometry, spec.targets)
     if spec.experiment == "disturbance":
-        return disturbance.windows(max(spec.dwell_s / 3.0, MIN_PHASE_S), spec.trial_seed)
+        return disturbance.windows(disturbance.phase_length_s(spec.dwell_s), spec.trial_seed)
     raise ValueError(f"unknown experiment {spec.experiment!r} (known: {', '.join(EXPERIMENTS)})")
 
 

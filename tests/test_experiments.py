@@ -64,7 +64,7 @@ def test_short_task_run_covers_both_controllers(tmp_path):
 
 
 @pytest.mark.slow
-def test_short_disturbance_run_reports_the_locked_sag_the_oracle_and_the_slip_quantum(tmp_path, monkeypatch):
+def test_short_disturbance_run_reports_the_baselines_and_the_slip_quantum(tmp_path, monkeypatch):
     # The baselines' holds shortened (they run in this process, jobs=1): what is asserted below holds after
     # 8-10 s of settling (measured: oracle 6.0 deg against the locked arm's 12.0 deg); the experiment's own
     # 20 and 25 s are for its figures.
@@ -98,6 +98,16 @@ def test_short_disturbance_run_reports_the_locked_sag_the_oracle_and_the_slip_qu
     assert all(quantum["loaded"][i] > 1.5 * quantum["unloaded"][i] for i in (0, 1))
     assert quantum["loaded_as_phi"][1] == pytest.approx(quantum["loaded"][1] / 10.0 * 57.29578, rel=1e-6)
     assert "positioning resolution" in (out / "report.md").read_text()
+    # The same pushes with the servos held (the goals untouched throughout): the arm's own recovery after each,
+    # beside the law's. A 1-2 N push bends the held arm well past the 1 deg band.
+    pushes = d["locked_pushes"]
+    assert not pushes["servo_goals_moved"] and pushes["watch_s"] == 6.0
+    assert len(pushes["kappa_recovery_s"]) == 1 and len(pushes["kappa_recovery_s"][0]) == 4
+    assert all(len(row) == 3 for row in pushes["kappa_recovery_s"][0])
+    assert max(pushes["kappa_max_deviation_deg"]) > 1.0
+    assert d["locked_push_kappa_recovery_s"] == pushes["push_kappa_recovery_s"]
+    assert d["locked_push_kappa_recovery_s"] is None or d["locked_push_kappa_recovery_s"] > 0.0
+    assert "the same pushes with the servos held" in (out / "report.md").read_text()
 
 
 def _synthetic(err_deg_of_t) -> Recording:

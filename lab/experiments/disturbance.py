@@ -21,6 +21,7 @@ tip payload estimate ``PAYLOAD_CHECK_S`` after the 300 g lands against 300 g, in
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -196,6 +197,42 @@ def feedforward_oracle(plant, controller: str = "improved", mass_kg: float = LOC
                     "the best any law can do with these servos"}
 
 
+def locked_push_baseline(plant, controller: str = "improved", config_file: str | None = None,
+                         zero_level: bool = False, watch_s: float = ORACLE_WATCH_S, trials: int = 1) -> dict:
+    """The arm's own answer to the run's pushes, its servos held: per trial (plant seed + trial, the pushes of that
+    trial's run), hold q_d under control, stop the topside (every servo keeps its last goal) and give the arm the
+    trial's pushes one after the other, each watched for ``watch_s`` (a phase of the run). Its recovery within
+    ``RECOVERED_DEG`` from each push's end is measured as the law's is: what the arm's own stiffness and the water
+    do with no law at all. A law that recovers sooner damps the arm; one that takes longer adds to its swing."""
+    per_trial, deviation = [], []
+    moved = False
+    for trial in range(trials):
+        seeded = dataclasses.replace(plant, seed=plant.seed + trial)
+        pushes = [w for w in windows(watch_s, seeded.seed) if w.label.startswith("push")]
+        system, q_d = held_system(seeded, controller, config_file, zero_level)
+        with system:
+            ids = list(system.config.servo.ids)
+            system.paused.add("topside")
+            goals = {i: system.servo_bus.read_register(i, "goal_position") for i in ids}
+            rows = []
+            for window in pushes:
+                action = window.actions[0]
+                system.sim_command(action.name, **dict(action.params))
+                t, _, kappa = _watch(system, q_d, watch_s)
+                after = t >= PUSH_S
+                rows.append(_recovery(t[after], kappa[after], PUSH_S))
+                deviation.append(kappa.max(axis=0))
+            moved |= any(system.servo_bus.read_register(i, "goal_position") != goals[i] for i in ids)
+        per_trial.append(rows)
+    return {"watch_s": watch_s, "trials": trials, "push_s": PUSH_S,
+            "kappa_recovery_s": per_trial,
+            "push_kappa_recovery_s": _worst_time([v for rows in per_trial for row in rows for v in row]),
+            "kappa_max_deviation_deg": np.max(deviation, axis=0).tolist() if deviation else [],
+            "servo_goals_moved": bool(moved),
+            "what": "servos held (topside stopped) through the same pushes: the arm's own recovery within 1 deg "
+                    "after each push ends, per trial, push and segment"}
+
+
 def _slip_quantum_deg(system) -> list[float] | None:
     """The twin's stick-slip jump per segment at its present state, degrees of curvature
     (``ArmMechanics.slip_quantum_rad``): the finest step a law can move a stuck segment by. None on a
@@ -307,10 +344,14 @@ def combine(trials: list[dict]) -> dict:
 
 
 def attach_baselines(dist: dict, baselines: dict) -> None:
-    """Put the locked-motor and oracle baselines into a run's ``disturbance`` object, with the oracle's
+    """Put the locked-motor, locked-push and oracle baselines into a run's ``disturbance`` object, with the oracle's
     curvature-vector figures beside the run's own (``oracle_kappa_max_deviation_deg``, ``oracle_kappa_recovery_s``,
-    ``oracle_kappa_residual_deg``)."""
+    ``oracle_kappa_residual_deg``) and the held arm's recovery after the pushes beside the law's
+    (``locked_push_kappa_recovery_s``, worst over its trials, pushes and segments)."""
     dist.update(baselines)
+    pushes = baselines.get("locked_pushes")
+    if pushes is not None:
+        dist["locked_push_kappa_recovery_s"] = pushes["push_kappa_recovery_s"]
     oracle = baselines.get("feedforward_oracle")
     if oracle is not None:
         for name in ("kappa_max_deviation_deg", "kappa_recovery_s", "kappa_residual_deg"):

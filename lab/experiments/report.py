@@ -205,6 +205,10 @@ def _run_markdown(run: dict) -> list[str]:
                         if d.get("oracle_kappa_recovery_s") else []), "",
                       "After the pushes (from each push's end), worst over pushes and segments: recovery to 1 deg "
                       + ("never" if d.get("push_kappa_recovery_s") is None else f"{d['push_kappa_recovery_s']:.1f} s")
+                      + ("" if "locked_push_kappa_recovery_s" not in d else
+                         "; the same pushes with the servos held (topside stopped), the arm's own: "
+                         + ("never" if d["locked_push_kappa_recovery_s"] is None
+                            else f"{d['locked_push_kappa_recovery_s']:.1f} s"))
                       + ". The topside's payload estimate 2 s after the 300 g lands: "
                       + ("not recorded" if d.get("payload_estimate_error_pct") is None
                          else f"{d['payload_estimate_error_pct']:.1f} % off 300 g (worst trial)")

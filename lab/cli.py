@@ -64,4 +64,6 @@ def add_parsers(sub) -> None:
     p.add_argument("--config", metavar="FILE", help="topside TOML the soaked topside runs with (default: the defaults)")
     p.add_argument("--plant", metavar="FILE", help="the twin's plant file, e.g. deploy/plants/beads.toml (default: "
                    "the twin's default plant)")
+    p.add_argument("--calibrate", action="store_true", help="run topside calibrate (postures and compass swings) once "
+                   "the arm is ACTIVE, before the first goal, as an operator does before a shift")
     p.set_defaults(func=cmd_soak)

@@ -3,7 +3,10 @@
 Real processes on 127.0.0.1 (:class:`lab.launch.SplitSystem`: router, ``arm-twin``, ``subsea-node
 --sim``, ``topside run --sim --auto-zero --calibration OUT/processes/calibration.json``: zeroed once at
 the start, and a restarted topside takes that zero back where the arm stands) and a
-:class:`recording.recorder.Recorder` on ``arm/**`` into ``OUT/soak.mcap``. One cycle: a random reachable
+:class:`recording.recorder.Recorder` on ``arm/**`` into ``OUT/soak.mcap``. With ``--calibrate`` the arm is first
+calibrated as an operator does before a shift (``topside calibrate``: its postures, the vehicle turned a full circle
+for each compass swing it asks for); the fit is saved beside the zero, so a restarted topside takes it back too, and
+the soak's minutes start after it. One cycle: a random reachable
 goal (configuration space: theta per segment uniform in 0..GOAL_THETA_MAX_DEG, phi uniform; or task
 space: the tip of such a configuration, which the IK may reach by another one), wait for it, a
 random idle time, then one fault drawn at random (seeded) from :data:`FAULTS`, held for a random
@@ -77,6 +80,7 @@ from protocol import (
 from protocol.transport import Publisher, is_stream_key
 from recording.recorder import Recorder
 from sim.plant import Plant, PlantError
+from topside.calibrate import CALIBRATE_DONE, SWING_RATE_DEG_S
 from topside.config import TopsideConfig, load_config
 
 log = logging.getLogger(__name__)
@@ -95,6 +99,8 @@ REACH_S = 25.0
 RECOVER_S = 25.0
 GAP_MARGIN_S = 2.0
 START_S = 90.0
+CALIBRATE_S = 400.0
+"""Wall-clock seconds allowed for ``topside calibrate`` (``--calibrate``): its postures and two compass swings."""
 FLOOD_HZ = 1000.0
 STREAM_DROP_MAX = 5
 
@@ -271,6 +277,11 @@ class Checker:
         with self.lock:
             return next((t for t, e in self.events if t >= since and e.code in codes), None)
 
+    def events_since(self, since: float, codes: tuple[str, ...]) -> list[Event]:
+        """The topside's Events with one of ``codes`` seen at or after ``since``, oldest first."""
+        with self.lock:
+            return [e for t, e in self.events if t >= since and e.code in codes]
+
     def first_hold(self, since: float) -> float | None:
         """When the arm entered HOLD after ``since``; ``since`` itself if it was holding already then (a
         fault that strikes an arm already held for another cause is detected by its event alone)."""
@@ -293,8 +304,13 @@ class Soak:
 
     def __init__(self, *, minutes: float, seed: int, out: str | Path, arm_id: str = "soak",
                  max_faults: int | None = None, kinds: list[str] | None = None,
-                 config_file: str | Path | None = None, plant_file: str | Path | None = None) -> None:
+                 config_file: str | Path | None = None, plant_file: str | Path | None = None,
+                 calibrate: bool = False) -> None:
         self.minutes = minutes
+        self.calibrate = calibrate
+        """Run ``topside calibrate`` once the arm is first ACTIVE, before the first goal (not in ``minutes``)."""
+        self.calibration: dict | None = None
+        """How that calibration ended: the event's code and text, and how long it took."""
         self.seed = seed
         self.out = Path(out)
         self.arm_id = arm_id
@@ -345,7 +361,9 @@ class Soak:
             poller.start()
             try:
                 self._wait(lambda: self.checker.mode() == "ACTIVE", START_S, "ACTIVE after auto-zero")
-                deadline = t_start + self.minutes * 60.0
+                if self.calibrate:
+                    self._calibrate()
+                deadline = time.monotonic() + self.minutes * 60.0
                 while time.monotonic() < deadline and (self.max_faults is None or len(self.faults) < self.max_faults):
                     self._cycle()
             finally:
@@ -365,6 +383,29 @@ class Soak:
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
         (self.out / "summary.md").write_text(markdown(summary))
         return summary
+
+    def _calibrate(self) -> None:
+        """``topside calibrate``, as an operator runs it before a shift: the ``calibrate`` mode request, the vehicle
+        turned a full circle each time the topside asks for a compass swing, and the fit's end awaited. A fit that
+        fails or is refused leaves the nominal model in force, as on the arm; the soak goes on either way."""
+        t0 = time.monotonic()
+        self.operator.send(keys.cmd_mode(self.arm_id), ModeCommand(mode="calibrate", reason="soak --calibrate"))
+        answered = 0
+
+        def ended() -> bool:
+            nonlocal answered
+            swings = len(self.checker.events_since(t0, ("calibrate_swing",)))
+            while answered < swings:
+                answered += 1
+                self.sim_cmd("vehicle_yaw", turn_deg=360.0, rate_deg_s=SWING_RATE_DEG_S)
+            return bool(self.checker.events_since(t0, CALIBRATE_DONE))
+
+        self._wait(ended, CALIBRATE_S, "topside calibrate to end")
+        done = self.checker.events_since(t0, CALIBRATE_DONE)
+        self.calibration = {"event": done[0].code if done else None, "text": done[0].text if done else "timed out",
+                            "seconds": round(time.monotonic() - t0, 1)}
+        log.info("topside calibrate: %s", self.calibration)
+        self._wait(lambda: self.checker.mode() == "ACTIVE", START_S, "ACTIVE after topside calibrate")
 
     def _wait(self, condition: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.005) -> float | None:
         """Time the condition became true (monotonic), or None after ``timeout_s``."""
@@ -731,6 +772,7 @@ class Soak:
         return {
             "seed": self.seed, "minutes": self.minutes, "wall_time_s": round(wall_s, 1),
             "plant": None if self.plant_file is None else str(self.plant_file),
+            "calibration": self.calibration,
             "faults_injected": {"count": len(self.faults), "per_kind": dict(sorted(per_kind.items()))},
             "invariants": {name: {"held": inv[name].violations == 0, "violations": inv[name].violations}
                            for name in INVARIANTS},
@@ -778,11 +820,19 @@ def thresholds(config: TopsideConfig | None = None) -> dict[str, float]:
             "imu_stale_s": config.safety.imu_stale_s}
 
 
+def _calibration_line(calibration: dict | None) -> str:
+    if calibration is None:
+        return " Not calibrated (the nominal model, as zeroed)."
+    return (f" Calibrated first (`topside calibrate`, {calibration['seconds']:.0f} s, not counted in the minutes): "
+            f"{calibration['event'] or 'no end'}: {calibration['text']}")
+
+
 def markdown(summary: dict) -> str:
     """The summary as Markdown tables."""
     plant = f"plant `{summary['plant']}`" if summary.get("plant") else "the twin's default plant"
     lines = [f"# Soak: seed {summary['seed']}, {summary['minutes']:g} min, wall time {summary['wall_time_s']:.0f} s",
-             "", f"{summary['faults_injected']['count']} faults injected, on {plant}.", "",
+             "", f"{summary['faults_injected']['count']} faults injected, on {plant}."
+             + _calibration_line(summary.get("calibration")), "",
              "| fault | injected | worst detection (ms) | limit (ms) | worst recovery (s) | what |",
              "|---|---:|---:|---:|---:|---|"]
     per_kind = summary["faults_injected"]["per_kind"]
@@ -812,7 +862,8 @@ def markdown(summary: dict) -> str:
 
 
 def run_soak_command(args) -> int:
-    """``topside soak --minutes M --seed N --out DIR [--config FILE] [--plant FILE]``: 0 when every invariant held,
+    """``topside soak --minutes M --seed N --out DIR [--config FILE] [--plant FILE] [--calibrate]``: 0 when every
+    invariant held,
     1 otherwise."""
     max_faults = os.environ.get("SOAK_MAX_FAULTS")
     kinds = [k for k in os.environ.get("SOAK_KINDS", "").split(",") if k]
@@ -827,7 +878,8 @@ def run_soak_command(args) -> int:
             raise SystemExit(f"topside soak: --plant: {exc}") from None
     soak = Soak(minutes=args.minutes, seed=args.seed, out=args.out, arm_id=os.environ.get("SOAK_ARM_ID", "soak"),
                 max_faults=int(max_faults) if max_faults else None, kinds=kinds or None,
-                config_file=getattr(args, "config", None), plant_file=plant)
+                config_file=getattr(args, "config", None), plant_file=plant,
+                calibrate=getattr(args, "calibrate", False))
     summary = soak.run()
     print(markdown(summary))
     return 0 if all(v["held"] for v in summary["invariants"].values()) else 1

@@ -16,12 +16,20 @@ KINDS = ["subsea_kill", "imu_nack", "servo_overload", "loadcell_disconnect", "ho
          "tendon_break", "topside_restart"]
 
 
-# long: 40 s of real processes; make test-long (and CI after make test) runs it.
+# long: about 3 minutes of real processes (the calibration 2.5 of them); make test-long (and CI after make test)
+# runs it.
 @pytest.mark.long
-@pytest.mark.timeout(300)
-def test_short_soak_holds_every_invariant(tmp_path):
-    soak = Soak(minutes=3.0, seed=7, out=tmp_path, arm_id="soaktest", max_faults=len(KINDS), kinds=KINDS)
+@pytest.mark.timeout(600)
+def test_short_calibrated_soak_holds_every_invariant(tmp_path):
+    soak = Soak(minutes=3.0, seed=7, out=tmp_path, arm_id="soaktest", max_faults=len(KINDS), kinds=KINDS,
+                calibrate=True)
     summary = soak.run()
+
+    # Calibrated first, as an operator does: the compass swings answered, the fit saved beside the zero (where the
+    # restarted topside of the topside_restart fault takes it back from), the minutes counted after it.
+    assert summary["calibration"]["event"] == "calibrated", summary["calibration"]
+    assert (tmp_path / "processes" / "calibration.json.model.json").exists()
+    assert "Calibrated first" in (tmp_path / "summary.md").read_text()
 
     saved = json.loads((tmp_path / "summary.json").read_text())
     assert saved["faults_injected"] == summary["faults_injected"]

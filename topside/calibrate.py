@@ -359,7 +359,7 @@ def fit(geometry: ArmGeometry, estimator: Estimator, samples: list[Sample], mode
     else:
         r_p, k_t = model.proximal_routing_radius_m, model.tendon_stiffness_N_per_m
     fitted = ArmModel(tuple(np.exp(x[2 * n:3 * n]).round(4).tolist()), (round(math.exp(x[3 * n]), 4),) * n,
-                      round(k_t, 1), round(r_p, 5), model.friction_moment_Nm)
+                      round(float(k_t), 1), round(float(r_p), 5), model.friction_moment_Nm)
     report.update({"postures": len(samples), "tendon_rms_N": tendon_rms, "arm_twists": "twist_scale_rad" in scales,
                    "tendon_stiffness_from": "co-contraction step" if k_t_step is not None else "postures",
                    "compass": compass,

@@ -40,7 +40,7 @@ bench: $(STAMP)
 	$(BIN)/topside bench
 
 soak: $(STAMP)
-	$(BIN)/topside soak --minutes 30 --out soak-out
+	$(BIN)/topside soak --minutes 30 --calibrate --out soak-out
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

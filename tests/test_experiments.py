@@ -282,3 +282,16 @@ def test_the_zenoh_runs_topside_is_told_how_the_twin_is_built_and_keeps_every_ke
     written = operator_config_file(None, beads, tmp_path)
     assert load_config(written).shape.imu_from_end_m == pytest.approx((half_link, half_link, 0.0))
     assert set(tomllib.loads(written.read_text())) == {"shape"}
+
+
+@pytest.mark.slow
+def test_the_baselines_of_a_calibrated_run_hold_with_the_calibrated_model():
+    # A calibrated run's law holds the goal with the fitted model; its bounds must too, or they bound another arm.
+    system, q_d = disturbance.held_system(pcc_plant(), "improved", calibrate=True)
+    with system:
+        tracker = system.topside.commands.model
+        assert tracker.result is not None and "failed" not in tracker.result, tracker.result
+        nominal = system.config.model.bending_stiffness_Nm_per_rad
+        assert tuple(tracker.model.bending_stiffness_Nm_per_rad) != tuple(nominal)  # the fit is in force
+        assert system.topside.safety.mode == "ACTIVE"
+        assert float(np.degrees(np.abs(system.twin.q - q_d)).max()) < 5.0

@@ -138,20 +138,19 @@ def run(which: str, controller: str, *, plant: Plant, plant_name: str, trials: i
 
     # With the disturbance experiment, the same payload on the same plant with the motors locked (what any
     # law starts from), the best these servos can do: sent to the loaded hold's goals as the load lands; and the
-    # arm's own recovery from the same pushes with its servos held.
+    # arm's own recovery from the same pushes with its servos held. Each holds the goal with the model the law's
+    # run has: zeroed as it was and, with --calibrate, calibrated too.
     extras = {}
     if "disturbance" in experiments:
         from lab.experiments.disturbance import feedforward_oracle, locked_motor_baseline, locked_push_baseline
 
         seeded = dataclasses.replace(plant, seed=seed)
-        extras = {"locked_motors": functools.partial(locked_motor_baseline, seeded, config_file=config_file,
-                                                     zero_level=zero_level),
-                  "feedforward_oracle": functools.partial(feedforward_oracle, seeded, config_file=config_file,
-                                                          zero_level=zero_level,
-                                                          watch_s=disturbance.phase_length_s(dwell_s)),
-                  "locked_pushes": functools.partial(locked_push_baseline, seeded, config_file=config_file,
-                                                     zero_level=zero_level, watch_s=disturbance.phase_length_s(dwell_s),
-                                                     trials=trials)}
+        held = {"config_file": config_file, "zero_level": zero_level, "calibrate": calibrate}
+        watch_s = disturbance.phase_length_s(dwell_s)
+        extras = {"locked_motors": functools.partial(locked_motor_baseline, seeded, **held),
+                  "feedforward_oracle": functools.partial(feedforward_oracle, seeded, watch_s=watch_s, **held),
+                  "locked_pushes": functools.partial(locked_push_baseline, seeded, watch_s=watch_s, trials=trials,
+                                                     **held)}
     yardstick_s = measure_yardstick_s()
     start = time.monotonic()
     try:

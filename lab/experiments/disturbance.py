@@ -67,6 +67,8 @@ def windows(phase_s: float, seed: int, pushes: int = 4) -> list[Window]:
     return plan
 
 
+READY_S = 10.0
+"""Virtual seconds a held system waits more for ACTIVE before it calibrates."""
 LOCKED_MASS_KG = 0.3
 LOCKED_SETTLE_S = 20.0
 LOCKED_WATCH_S = 1.0
@@ -84,10 +86,12 @@ def _deviation_deg(system, q_d: np.ndarray) -> np.ndarray:
 
 
 def held_system(plant, controller: str, config_file: str | None = None, zero_level: bool = False, *,
-                 config=None):
+                 config=None, calibrate: bool = False):
     """A lockstep system holding q_d under control after ``LOCKED_SETTLE_S``, and ``q_d``; ``zero_level``: zeroed
-    with the vehicle level, then tilted to the plant's attitude, as the experiments' driver does. ``config`` (a
+    with the vehicle level, then tilted to the plant's attitude, and ``calibrate``: ``topside calibrate`` run
+    then, as the experiments' driver does (so a baseline holds with the model the law's run had). ``config`` (a
     ``TopsideConfig``) in place of ``config_file``."""
+    from lab.experiments.runner_lockstep import calibrate_in_lockstep
     from lab.experiments.vehicle import starting_plant, tilt_to
     from lab.harness import LockstepSystem
     from topside.config import load_config
@@ -99,6 +103,10 @@ def held_system(plant, controller: str, config_file: str | None = None, zero_lev
         system.run_for(3.0)
         if zero_level:
             tilt_to(plant, system.sim_command, system.run_for)
+        if calibrate:
+            if system.topside.safety.mode != "ACTIVE":
+                system.run_for(READY_S)
+            calibrate_in_lockstep(system)
         system.goto_config(q_d)
         system.run_for(LOCKED_SETTLE_S)
     except BaseException:
@@ -128,12 +136,12 @@ def _kappa_deviation_deg(system, q_d: np.ndarray) -> np.ndarray:
 
 
 def locked_motor_baseline(plant, controller: str = "improved", mass_kg: float = LOCKED_MASS_KG,
-                          config_file: str | None = None, zero_level: bool = False) -> dict:
+                          config_file: str | None = None, zero_level: bool = False, calibrate: bool = False) -> dict:
     """The arm's own answer to the payload, what any controller starts from: hold q_d under
     control, then stop the topside (every servo holds its last goal) and attach ``mass_kg`` at the tip.
     Reports the deviation per variable after one control period (what the arm does before a controller
     can have acted on the first sample of the load) and over ``LOCKED_WATCH_S``, in lockstep."""
-    system, q_d = held_system(plant, controller, config_file, zero_level)
+    system, q_d = held_system(plant, controller, config_file, zero_level, calibrate=calibrate)
     with system:
         period_s = 1.0 / system.config.control.rate_hz
         before = _deviation_deg(system, q_d)
@@ -145,6 +153,7 @@ def locked_motor_baseline(plant, controller: str = "improved", mass_kg: float = 
         return dev[min(int(np.searchsorted(t, seconds - 1e-9)), len(t) - 1)].tolist()
 
     return {"mass_kg": mass_kg, "control_period_s": period_s, "watch_s": LOCKED_WATCH_S, "zeroed_level": zero_level,
+            "calibrated": calibrate,
             "deviation_before_deg": before.tolist(),
             "deviation_after_one_control_period_deg": at(period_s),
             "deviation_at_ms": {str(ms): at(ms / 1e3) for ms in (10, 20, 50, 100)},
@@ -156,7 +165,7 @@ def locked_motor_baseline(plant, controller: str = "improved", mass_kg: float = 
 
 def feedforward_oracle(plant, controller: str = "improved", mass_kg: float = LOCKED_MASS_KG,
                        config_file: str | None = None, zero_level: bool = False,
-                       watch_s: float = ORACLE_WATCH_S) -> dict:
+                       watch_s: float = ORACLE_WATCH_S, calibrate: bool = False) -> dict:
     """The best these servos can do against the payload: hold q_d with ``mass_kg`` attached for
     ``ORACLE_HOLD_S`` and keep the servo goals it ends at; release it and hold again; then stop the topside and,
     at the instant the mass is attached once more, send every servo straight to the kept goals (it moves at its
@@ -164,7 +173,7 @@ def feedforward_oracle(plant, controller: str = "improved", mass_kg: float = LOC
     over ``watch_s`` (a phase of the run) is what a law could reach at best with these servos, in lockstep. Its
     recovery within ``RECOVERED_DEG`` and residual (RMS of the last 5 s) are measured as the law's are: what the
     arm does under the best step of its servo goals, no feedback to take out what friction holds it off by."""
-    system, q_d = held_system(plant, controller, config_file, zero_level)
+    system, q_d = held_system(plant, controller, config_file, zero_level, calibrate=calibrate)
     with system:
         ids = list(system.config.servo.ids)
         quantum_unloaded = _slip_quantum_deg(system)
@@ -183,6 +192,7 @@ def feedforward_oracle(plant, controller: str = "improved", mass_kg: float = LOC
         t, dev, kappa = _watch(system, q_d, watch_s)
     steady = m.steady_mask(t, float(t[-1]) + 1e-9)
     return {"mass_kg": mass_kg, "watch_s": watch_s, "hold_s": ORACLE_HOLD_S, "zeroed_level": zero_level,
+            "calibrated": calibrate,
             "max_deviation_deg": dev.max(axis=0).tolist(),
             "kappa_max_deviation_deg": kappa.max(axis=0).tolist(),
             "kappa_recovery_s": _recovery(t, kappa, 0.0),
@@ -198,7 +208,8 @@ def feedforward_oracle(plant, controller: str = "improved", mass_kg: float = LOC
 
 
 def locked_push_baseline(plant, controller: str = "improved", config_file: str | None = None,
-                         zero_level: bool = False, watch_s: float = ORACLE_WATCH_S, trials: int = 1) -> dict:
+                         zero_level: bool = False, watch_s: float = ORACLE_WATCH_S, trials: int = 1,
+                         calibrate: bool = False) -> dict:
     """The arm's own answer to the run's pushes, its servos held: per trial (plant seed + trial, the pushes of that
     trial's run), hold q_d under control, stop the topside (every servo keeps its last goal) and give the arm the
     trial's pushes one after the other, each watched for ``watch_s`` (a phase of the run). Its recovery within
@@ -209,7 +220,7 @@ def locked_push_baseline(plant, controller: str = "improved", config_file: str |
     for trial in range(trials):
         seeded = dataclasses.replace(plant, seed=plant.seed + trial)
         pushes = [w for w in windows(watch_s, seeded.seed) if w.label.startswith("push")]
-        system, q_d = held_system(seeded, controller, config_file, zero_level)
+        system, q_d = held_system(seeded, controller, config_file, zero_level, calibrate=calibrate)
         with system:
             ids = list(system.config.servo.ids)
             system.paused.add("topside")
@@ -224,7 +235,7 @@ def locked_push_baseline(plant, controller: str = "improved", config_file: str |
                 deviation.append(kappa.max(axis=0))
             moved |= any(system.servo_bus.read_register(i, "goal_position") != goals[i] for i in ids)
         per_trial.append(rows)
-    return {"watch_s": watch_s, "trials": trials, "push_s": PUSH_S,
+    return {"watch_s": watch_s, "trials": trials, "push_s": PUSH_S, "zeroed_level": zero_level, "calibrated": calibrate,
             "kappa_recovery_s": per_trial,
             "push_kappa_recovery_s": _worst_time([v for rows in per_trial for row in rows for v in row]),
             "kappa_max_deviation_deg": np.max(deviation, axis=0).tolist() if deviation else [],

@@ -19,6 +19,26 @@ CALIBRATE_TIMEOUT_S = 480.0
 """Virtual seconds allowed for ``topside calibrate``'s postures and compass swings."""
 
 
+def calibrate_in_lockstep(system: LockstepSystem) -> dict:
+    """``topside calibrate`` on an ACTIVE lockstep system, as an operator runs it: the vehicle turned a full circle
+    each time the topside asks for a compass swing; then 2 s more. Returns the fit (``{"failed": why}`` if there was
+    none: the nominal model stays in force, as on the arm)."""
+    system.mode("calibrate")
+    model, waited = system.topside.commands.model, 0.0
+    system.run_for(0.5)
+    while model.running and waited < CALIBRATE_TIMEOUT_S:
+        if model.swing_wanted:
+            model.swing_wanted = False
+            system.sim_command("vehicle_yaw", turn_deg=360.0, rate_deg_s=SWING_RATE_DEG_S)
+        system.run_for(0.5)
+        waited += 0.5
+    result = model.result or {"failed": f"no fit within {waited:.0f} s"}
+    if "failed" in result:
+        logging.getLogger(__name__).warning("topside calibrate: %s", result["failed"])
+    system.run_for(2.0)
+    return result
+
+
 class LockstepDriver:
     """The ``play`` driver interface over a ``LockstepSystem``. Context manager."""
 
@@ -47,19 +67,7 @@ class LockstepDriver:
         if self.zero_level:  # zeroed level: now the vehicle tilts to its working attitude
             tilt_to(self.plant, self.system.sim_command, self.system.run_for)
         if self.calibrate:  # as an operator would, before the experiment (its windows start afterwards)
-            self.system.mode("calibrate")
-            model, waited = self.system.topside.commands.model, 0.0
-            self.system.run_for(0.5)
-            while model.running and waited < CALIBRATE_TIMEOUT_S:
-                if model.swing_wanted:  # the operator turns the vehicle a full circle
-                    model.swing_wanted = False
-                    self.system.sim_command("vehicle_yaw", turn_deg=360.0, rate_deg_s=SWING_RATE_DEG_S)
-                self.system.run_for(0.5)
-                waited += 0.5
-            self.calibration = model.result or {"failed": f"no fit within {waited:.0f} s"}
-            if "failed" in self.calibration:  # as on the arm: the operator goes on with the nominal model
-                logging.getLogger(__name__).warning("topside calibrate: %s", self.calibration["failed"])
-            self.system.run_for(2.0)
+            self.calibration = calibrate_in_lockstep(self.system)
         return self
 
     def clock_s(self) -> float:

@@ -17,6 +17,12 @@ and ``kappa_residual_deg``. After a push, ``push_kappa_recovery_s`` counts from 
 after its phase starts), worst over the pushes and segments. ``payload_estimate_error_pct`` is the topside's
 tip payload estimate ``PAYLOAD_CHECK_S`` after the 300 g lands against 300 g, in percent;
 ``payload_release_estimate_kg`` the estimate as long after its release.
+
+Beside the law's figures, three baselines on the same plant (``topside experiment`` runs them with the run's zero
+and, with ``--calibrate``, its calibration): the arm's own sag with the motors locked (``locked_motor_baseline``),
+the servos sent to the loaded hold's goals as the load lands (``feedforward_oracle``: what any law can reach at
+best), and the arm's own recovery from each trial's pushes with its servos held (``locked_push_baseline``,
+``locked_push_kappa_recovery_s``: what the arm's stiffness and the water do without a law).
 """
 
 from __future__ import annotations

@@ -311,6 +311,8 @@ class Soak:
         """Run ``topside calibrate`` once the arm is first ACTIVE, before the first goal (not in ``minutes``)."""
         self.calibration: dict | None = None
         """How that calibration ended: the event's code and text, and how long it took."""
+        self._soak_start_s = -math.inf
+        """When the first goal was sent (monotonic): the soak's own figures count from there."""
         self.seed = seed
         self.out = Path(out)
         self.arm_id = arm_id
@@ -363,7 +365,8 @@ class Soak:
                 self._wait(lambda: self.checker.mode() == "ACTIVE", START_S, "ACTIVE after auto-zero")
                 if self.calibrate:
                     self._calibrate()
-                deadline = time.monotonic() + self.minutes * 60.0
+                self._soak_start_s = time.monotonic()
+                deadline = self._soak_start_s + self.minutes * 60.0
                 while time.monotonic() < deadline and (self.max_faults is None or len(self.faults) < self.max_faults):
                     self._cycle()
             finally:
@@ -733,8 +736,10 @@ class Soak:
     def _estimate_error_summary(self) -> dict:
         """How far the topside's tip estimates (the shape estimate's and the PCC one) are from the truth, and
         whether that grows over the run (a zero that drifts with the faults would show as a later median above
-        the first)."""
-        return {name: _error_figures(errors) for name, errors in self.checker.estimate_errors.items() if errors}
+        the first). Counted from the first goal: a calibration's postures before it are not the soak's."""
+        soak = {name: [e for e in errors if e[0] >= self._soak_start_s]
+                for name, errors in self.checker.estimate_errors.items()}
+        return {name: _error_figures(errors) for name, errors in soak.items() if errors}
 
     def _check_gaps(self, report) -> None:
         """A gap inside a fault's window is explained by it; a short gap on a best-effort stream outside

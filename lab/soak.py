@@ -64,6 +64,7 @@ import msgpack
 import numpy as np
 
 from lab.launch import SplitSystem
+from lab.operator import CalibrationOperator
 from protocol import (
     ArmState,
     Event,
@@ -80,7 +81,7 @@ from protocol import (
 from protocol.transport import Publisher, is_stream_key
 from recording.recorder import Recorder
 from sim.plant import Plant, PlantError
-from topside.calibrate import CALIBRATE_DONE, SWING_RATE_DEG_S
+from topside.calibrate import CALIBRATE_DONE
 from topside.config import TopsideConfig, load_config
 
 log = logging.getLogger(__name__)
@@ -393,19 +394,11 @@ class Soak:
         fails or is refused leaves the nominal model in force, as on the arm; the soak goes on either way."""
         t0 = time.monotonic()
         self.operator.send(keys.cmd_mode(self.arm_id), ModeCommand(mode="calibrate", reason="soak --calibrate"))
-        answered = 0
-
-        def ended() -> bool:
-            nonlocal answered
-            swings = len(self.checker.events_since(t0, ("calibrate_swing",)))
-            while answered < swings:
-                answered += 1
-                self.sim_cmd("vehicle_yaw", turn_deg=360.0, rate_deg_s=SWING_RATE_DEG_S)
-            return bool(self.checker.events_since(t0, CALIBRATE_DONE))
-
-        self._wait(ended, CALIBRATE_S, "topside calibrate to end")
-        done = self.checker.events_since(t0, CALIBRATE_DONE)
-        self.calibration = {"event": done[0].code if done else None, "text": done[0].text if done else "timed out",
+        operator = CalibrationOperator(lambda: self.checker.events_since(t0, ("calibrate_swing", *CALIBRATE_DONE)),
+                                       self.sim_cmd)
+        self._wait(lambda: operator.poll() is not None, CALIBRATE_S, "topside calibrate to end")
+        done = operator.poll()
+        self.calibration = {"event": done.code if done else None, "text": done.text if done else "timed out",
                             "seconds": round(time.monotonic() - t0, 1)}
         log.info("topside calibrate: %s", self.calibration)
         self._wait(lambda: self.checker.mode() == "ACTIVE", START_S, "ACTIVE after topside calibrate")

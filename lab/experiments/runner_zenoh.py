@@ -33,6 +33,7 @@ import numpy as np
 from lab.experiments.schedule import ExperimentError, Recording
 from lab.experiments.vehicle import starting_plant, tilt_to
 from lab.launch import Managed, free_port
+from lab.operator import CalibrationOperator
 from protocol import (
     ArmState,
     Event,
@@ -47,7 +48,6 @@ from protocol import (
 )
 from protocol.transport import Publisher
 from sim.plant import Plant, dump_default_toml, toml_value
-from topside.calibrate import CALIBRATE_DONE, SWING_RATE_DEG_S
 
 log = logging.getLogger(__name__)
 
@@ -179,20 +179,13 @@ class ZenohDriver:
         """``topside calibrate`` on the twin, as an operator would, before the windows (not counted in them)."""
         self.publisher.send(keys.cmd_mode(ARM_ID), ModeCommand(mode="calibrate", reason="experiment --calibrate"))
 
-        answered = 0
-
-        def ended():
-            nonlocal answered
+        def events() -> list[Event]:
             with self._lock:
-                swings = sum(1 for e in self._events if e.code == "calibrate_swing")
-                done = next((e for e in self._events if e.code in CALIBRATE_DONE), None)
-            while answered < swings:  # the operator turns the vehicle a full circle
-                answered += 1
-                self.sim_command("vehicle_yaw", turn_deg=360.0, rate_deg_s=SWING_RATE_DEG_S)
-            return done
+                return list(self._events)
 
-        self._wait(ended, CALIBRATE_TIMEOUT_S, "topside calibrate to end")
-        event = ended()
+        operator = CalibrationOperator(events, self.sim_command)
+        self._wait(operator.poll, CALIBRATE_TIMEOUT_S, "topside calibrate to end")
+        event = operator.poll()
         self.calibration = {"event": event.code, "text": event.text}
         if event.code != "calibrated":  # as on the arm: the operator goes on with the nominal model
             log.warning("topside calibrate: %s: %s", event.code, event.text)

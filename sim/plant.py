@@ -66,8 +66,8 @@ class Mechanics:
 class Beads:
     """The bead-chain mechanics (``model = "beads"``, sim.beads): links, joints, materials, water."""
 
-    links_per_segment: int = 6
-    joints: str = "pairs"
+    links_per_segment: int = 16
+    joints: str = "alternating"
     bead_mass_kg: float = 0.010
     bead_volume_m3: float = 0.010 / 1240.0
     imu_bead_mass_kg: float = 0.025
@@ -257,8 +257,8 @@ _SCHEMA: list[tuple[str, str, str, float, float, bool, str, str]] = [
     ("load_cell", "offset_V", "float", -10.0, 10.0, False, "V", "FC2231 output at zero load"),
     ("load_cell", "noise_N", "float", 0.0, 100.0, False, "N", "white noise on each reading, in newtons"),
     ("beads", "links_per_segment", "int", 1, 64, False, "-",
-     "rigid links per segment; paper: 16 beads per segment; 6 links of 'pairs' stay within 0.2 % of the length"
-     " of the equivalent Cosserat rod (tests/test_beads_arm.py) and are fast enough for 50x real time"),
+     "rigid links per segment; paper: 16 beads per segment, one link each (within 0.12 % of the length of the"
+     " equivalent Cosserat rod, tests/test_beads_arm.py); 6 links of 'pairs' stay within 0.2 %"),
     ("beads", "joints", "choice", 0, 0, False, "-",
      "'alternating': one hinge per link in alternating orthogonal planes (paper Fig. 1b: neighbouring beads"
      " hinge in orthogonal planes); 'pairs': two orthogonal hinges per link"),

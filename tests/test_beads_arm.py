@@ -70,8 +70,8 @@ def test_sag_under_wet_weight_and_payload_matches_the_equivalent_cosserat_rod(pa
     reference = shoot_rod(rod, loads, arm.node_arc_lengths_m(), load_steps=6)
     assert np.all(arm.tensions_N() == 0.0)
     assert reference[-1, 0] > 0.4 * LENGTH_M  # a large sag: the rod's wet weight is 5 EI / L^3
-    # Measured: 0.14 % (weight) and 0.19 % (300 g) of the length at the default 6 links per segment of pairs
-    # (16 links alternating, one per bead: 0.05 % and 0.12 %).
+    # Measured: 0.05 % (weight) and 0.12 % (300 g) of the length at the default 16 links per segment alternating,
+    # one per bead (6 links of pairs: 0.14 % and 0.19 %).
     assert _worst(arm.backbone_m(), reference) < 0.01 * LENGTH_M
     # The static shape is the dynamics' rest: a second of stepping moves nothing.
     tip = arm.tip_xyz().copy()
@@ -189,7 +189,7 @@ def test_the_shapes_are_not_constant_curvature():
     straight = BeadArm(BeadArmParams())  # standing up: straight, and so exactly PCC
     straight.settle(straight.rest_length_m)
     assert _pcc_distance(straight) < 1e-12
-    # Measured (6 links per segment, pairs): sag 28.2 mm, bent 34.2 mm, 300 g 166.7 mm (16 links alternating:
-    # 23.6, 25.1 and 119.4 mm: the coarser chain puts its nodes further from the arcs).
+    # Measured (the default, 16 links per segment alternating): sag 23.6 mm, bent 25.1 mm, 300 g 119.4 mm (6 links
+    # of pairs: 28.2, 34.2 and 166.7 mm: the coarser chain puts its nodes further from the arcs).
     print(f"PCC distance: sag {sag * 1e3:.2f} mm, bent {bent * 1e3:.2f} mm, 300 g {loaded * 1e3:.2f} mm")
     assert sag > 1e-4 and bent > 1e-4 and loaded > 1e-4

@@ -106,9 +106,8 @@ def test_on_the_bead_twin_a_cut_tendon_is_given_back_what_the_law_reeled_in_befo
 @pytest.mark.parametrize("range_deg", [15.0, 0.0])
 def test_under_300_g_the_bead_stops_keep_the_chain_from_snaking(range_deg):
     """The disturbance posture held by the improved law, then 300 g at the tip. Without stops the tendons'
-    pull snakes segment 1 into a zig-zag its tip IMU does not see (hinges measured at +-49 deg); with the
-    beads' 15 deg each (20 deg per model hinge: 8 bead hinges per plane over 6 links) every hinge stays within
-    its stop."""
+    pull bends single hinges of the chain past a bead's range (18.2 deg measured at one hinge per bead; 49 deg
+    with 6 links of two hinges); with the beads' 15 deg each every hinge stays within its stop."""
     plant = Plant.from_dict({"beads": {"bead_hinge_range_deg": range_deg}})
     with LockstepSystem(TopsideConfig(), plant) as system:
         system.run_for(3.0)
@@ -119,10 +118,11 @@ def test_under_300_g_the_bead_stops_keep_the_chain_from_snaking(range_deg):
         for _ in range(30):
             system.run_for(0.5)
             worst = max(worst, float(np.degrees(np.abs(system.twin.mechanics.data.qpos)).max()))
+    bead_range_deg = 15.0
     if range_deg > 0.0:
-        assert worst < 20.0 + 1.0  # MuJoCo's soft limit lets a stop give a little
+        assert worst < bead_range_deg + 1.0  # MuJoCo's soft limit lets a stop give a little (15.1 measured)
     else:
-        assert worst > 30.0
+        assert worst > bead_range_deg + 2.0
 
 
 def test_a_tendon_left_slack_by_a_lagging_servo_is_not_reported_broken():

@@ -3,7 +3,7 @@
 Shared keys keep their sections: ``[geometry]`` (segments, lengths, tendon radius and routing),
 ``[mechanics] gravity_dir_base``, ``tendon_stiffness_N_per_m`` and ``payload_density_kg_m3``. A
 ``[beads] water_density_kg_m3 = 0`` is the arm in air (no buoyancy, drag or added mass).
-Example: ``params_from_plant(Plant()).links_per_segment`` -> ``6``.
+Example: ``params_from_plant(Plant()).links_per_segment`` -> ``16``.
 """
 
 from __future__ import annotations

@@ -34,7 +34,7 @@ class BeadArmParams:
     10 g each; the last bead of each segment holds the IMU. Joints: ``links_per_segment`` rigid links per
     segment (16 would be one per bead), ``joints`` ``"alternating"`` (one hinge per link in orthogonal planes,
     as the beads) or ``"pairs"`` (two hinges per link: fewer links for the same bending freedom); by default
-    6 links of two hinges per segment at a 10 ms step.
+    the arm as built, one link per bead (16 per segment, alternating) at a 10 ms step.
     """
 
     # geometry (the plant's [geometry]; paper Section II)
@@ -44,10 +44,11 @@ class BeadArmParams:
     tendon_radius_m: float = 0.025  # eyelets 25 mm off the backbone in 62 mm beads
     proximal_routing_radius_m: float = 0.004  # distal tendons through the plug channel around the rod
     # chain
-    # 6 links of two orthogonal hinges per segment: within 0.2 % of the length of the equivalent Cosserat rod
-    # (tests/test_beads_arm.py) at a fraction of the cost of one link per bead (16, "alternating", as built).
-    links_per_segment: int = 6
-    joints: str = "pairs"
+    # One link per bead, hinged in alternating planes, as built: within 0.12 % of the length of the equivalent
+    # Cosserat rod (tests/test_beads_arm.py). 6 links of two orthogonal hinges ("pairs") come within 0.2 %, but
+    # their hinges sit at each link's start and weigh a tip load 5-17 % more than the chain (docs/EXPERIMENTS.md).
+    links_per_segment: int = 16
+    joints: str = "alternating"
     beads_per_segment: int = 16  # paper
     # beads (paper: 10 g PLA beads, 62 mm wide, 29.5 mm high)
     bead_mass_kg: float = 0.010

@@ -193,3 +193,19 @@ def test_the_shapes_are_not_constant_curvature():
     # of pairs: 28.2, 34.2 and 166.7 mm: the coarser chain puts its nodes further from the arcs).
     print(f"PCC distance: sag {sag * 1e3:.2f} mm, bent {bent * 1e3:.2f} mm, 300 g {loaded * 1e3:.2f} mm")
     assert sag > 1e-4 and bent > 1e-4 and loaded > 1e-4
+
+
+def test_a_period_that_diverges_stops_the_arm_where_it_was_and_says_so(caplog):
+    # A 10 MN push at the tip for one period: no step MuJoCo can take holds it, and unguarded MuJoCo would reset
+    # the arm to its straight pose unseen.
+    arm = BeadArm(BeadArmParams(gravity_dir_base=HORIZONTAL))
+    arm.settle(arm.rest_length_m)
+    sagged = arm.tip_xyz().copy()
+    arm.add_point_force(LENGTH_M, [1e7, 0.0, 0.0], 0.05, 0.06)
+    with caplog.at_level("ERROR", logger="sim.beads.arm"):
+        for i in range(20):
+            arm.advance(0.01, arm.rest_length_m, i * 0.01)
+    assert arm.divergences == 1
+    assert any("diverged at t = 0.050 s" in r.getMessage() for r in caplog.records)
+    assert np.all(np.isfinite(arm.data.qpos))
+    assert np.linalg.norm(arm.tip_xyz() - sagged) < 1e-6  # at rest before, stopped where it was, at rest after

@@ -52,6 +52,11 @@ log = logging.getLogger(__name__)
 
 # Added mass coefficient of a sphere (potential flow; DNV-RP-C205): the payload carries half its volume of water.
 _SPHERE_ADDED_MASS = 0.5
+_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+DIVERGED_SUBSTEPS = 16
+"""A period whose integration diverges is taken again at up to this many times finer steps (``advance``)."""
+DIVERGED_HINGE_RAD = math.pi
+"""A hinge turned this far has diverged: beads would pass through each other (NaN fails the test too)."""
 
 
 class PointPush:
@@ -92,6 +97,9 @@ class BeadArm:
         self._last_length = float(layout.link_lengths_m[-1])
         mujoco.mj_forward(model, data)
         self._h = model.opt.timestep
+        self._state = np.empty(mujoco.mj_stateSize(model, _STATE))
+        self.divergences = 0
+        """Periods whose integration diverged even at the finest step (``advance``)."""
 
         water = p.water_density_kg_m3 if p.with_water else 0.0
         self._water = water
@@ -235,10 +243,45 @@ class BeadArm:
 
     def advance(self, dt_s: float, free_length_m, time_s: float) -> None:
         """Move the arm over ``dt_s`` with drive lengths ``free_length_m`` (n*n_t,), m; ``time_s`` is the time
-        at the start (for the pushes' windows). Substeps of at most ``timestep_s``."""
+        at the start (for the pushes' windows). Substeps of at most ``timestep_s``.
+
+        Should MuJoCo's integration diverge (it then warns of a bad acceleration and resets its state to the
+        straight arm; or a hinge has turned past ``DIVERGED_HINGE_RAD``, or a value is not finite), the period
+        is taken again from the state before it with a quarter of the step, down to ``DIVERGED_SUBSTEPS`` times
+        finer. If it still diverges, the arm is left as it was before the period with its motion stopped
+        (velocities zeroed), an error is logged with the time, and ``divergences`` counts it: a run goes on,
+        and says so, rather than restarting from the straight arm unseen."""
         model, data = self.model, self.data
         self.free_length_m[:] = free_length_m
         n_sub = max(1, math.ceil(dt_s / self.params.timestep_s - 1e-9))
+        warning = data.warning[mujoco.mjtWarning.mjWARN_BADQACC]
+        before = warning.number
+        mujoco.mj_getState(model, data, self._state, _STATE)
+        node = self._node_m.copy()
+        finest = n_sub * DIVERGED_SUBSTEPS
+        while True:
+            self._integrate(dt_s, n_sub, time_s)
+            if warning.number == before and float(np.max(np.abs(self._qpos))) < DIVERGED_HINGE_RAD:
+                return
+            mujoco.mj_setState(model, data, self._state, _STATE)
+            self._node_m[:] = node
+            self._fresh = False
+            warning.number = before
+            if n_sub >= finest:
+                break
+            n_sub *= 4
+        self.divergences += 1
+        log.error("the bead twin's MuJoCo integration diverged at t = %.3f s even at %.3g ms steps (max joint "
+                  "speed %.3g rad/s before it): the arm is stopped where it was", time_s, dt_s / n_sub * 1e3,
+                  float(np.abs(data.qvel).max()))
+        data.qvel[:] = 0.0
+        mujoco.mj_forward(model, data)
+        self._fresh = False
+        self._measure_tendons()
+        self._arm_N, self._drive_N = self._tendon_tensions(self._length_m)
+
+    def _integrate(self, dt_s: float, n_sub: int, time_s: float) -> None:
+        model, data = self.model, self.data
         h = dt_s / n_sub
         if h != self._h:
             model.opt.timestep = self._h = h

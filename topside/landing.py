@@ -72,8 +72,10 @@ LANDING_RESPONSE_PAPER_ARM = (
     (0.00876, 0.06754, 0.1034),
 )
 """The default arm's ``a_i(t)`` (rad per N m; rows 20 ms apart, from 20 ms after the landing): measured on the
-bead twin's default plant (the paper's arm), 300 g at the disturbance posture, plant seeds 0-2, by ``python -m
-lab.experiments.landing``."""
+bead twin's default plant (the paper's arm, then lumped into 6 links of two hinges per segment), 300 g at the
+disturbance posture, plant seeds 0-2, by ``python -m lab.experiments.landing``. On the chain as built (one link per
+bead) each row's norm is within 20 % of it from 0.1 s on, and it holds the 300 g peak lower than that measurement
+(docs/EXPERIMENTS.md, *The twin as built*)."""
 
 BASELINE_SAMPLES = 5
 """Samples before the hypothesised landing whose mean is the curvature before it (IMU noise averaged)."""

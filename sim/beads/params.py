@@ -46,7 +46,8 @@ class BeadArmParams:
     # chain
     # One link per bead, hinged in alternating planes, as built: within 0.12 % of the length of the equivalent
     # Cosserat rod (tests/test_beads_arm.py). 6 links of two orthogonal hinges ("pairs") come within 0.2 %, but
-    # their hinges sit at each link's start and weigh a tip load 5-17 % more than the chain (docs/EXPERIMENTS.md).
+    # their hinges sit at each link's start and weigh a tip load 5-17 % more than PCC statics do (the chain as
+    # built: 3-12 %; docs/EXPERIMENTS.md).
     links_per_segment: int = 16
     joints: str = "alternating"
     beads_per_segment: int = 16  # paper

@@ -56,6 +56,8 @@ _STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 DIVERGED_SUBSTEPS = 16
 """A period whose integration diverges is taken again at up to this many times finer steps (``advance``)."""
 DIVERGED_HINGE_RAD = math.pi
+DIVERGED_LOG_S = 10.0
+"""A divergence is logged at most once per this much simulated time, with the count so far."""
 """A hinge turned this far has diverged: beads would pass through each other (NaN fails the test too)."""
 
 
@@ -100,6 +102,7 @@ class BeadArm:
         self._state = np.empty(mujoco.mj_stateSize(model, _STATE))
         self.divergences = 0
         """Periods whose integration diverged even at the finest step (``advance``)."""
+        self._divergence_told_s = -math.inf
 
         water = p.water_density_kg_m3 if p.with_water else 0.0
         self._water = water
@@ -249,8 +252,9 @@ class BeadArm:
         straight arm; or a hinge has turned past ``DIVERGED_HINGE_RAD``, or a value is not finite), the period
         is taken again from the state before it with a quarter of the step, down to ``DIVERGED_SUBSTEPS`` times
         finer. If it still diverges, the arm is left as it was before the period with its motion stopped
-        (velocities zeroed), an error is logged with the time, and ``divergences`` counts it: a run goes on,
-        and says so, rather than restarting from the straight arm unseen."""
+        (velocities zeroed), an error is logged with the time (at most once per ``DIVERGED_LOG_S``), and
+        ``divergences`` counts it: a run goes on, and says so, rather than restarting from the straight arm
+        unseen."""
         model, data = self.model, self.data
         self.free_length_m[:] = free_length_m
         n_sub = max(1, math.ceil(dt_s / self.params.timestep_s - 1e-9))
@@ -271,9 +275,11 @@ class BeadArm:
                 break
             n_sub *= 4
         self.divergences += 1
-        log.error("the bead twin's MuJoCo integration diverged at t = %.3f s even at %.3g ms steps (max joint "
-                  "speed %.3g rad/s before it): the arm is stopped where it was", time_s, dt_s / n_sub * 1e3,
-                  float(np.abs(data.qvel).max()))
+        if time_s >= self._divergence_told_s + DIVERGED_LOG_S:
+            log.error("the bead twin's MuJoCo integration diverged at t = %.3f s even at %.3g ms steps (max joint "
+                      "speed %.3g rad/s before it): the arm is stopped where it was (%d periods so far)", time_s,
+                      dt_s / n_sub * 1e3, float(np.abs(data.qvel).max()), self.divergences)
+            self._divergence_told_s = time_s
         data.qvel[:] = 0.0
         mujoco.mj_forward(model, data)
         self._fresh = False

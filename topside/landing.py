@@ -41,7 +41,7 @@ straight arm under gravity along its axis has no moment (``m = 0``): nothing is 
 
 Example: with the default response (``load.landing_response``, measured on the bead twin's default plant at the
 disturbance posture by ``python -m lab.experiments.landing``) the 300 g payload (2.57 N in water) landing there
-is told as 2.0-3.0 N 0.10-0.12 s after it lands (plant seeds 0-2).
+is told as 1.9-3.0 N 0.08-0.12 s after it lands (plant seeds 0-2, the chain as built).
 """
 
 from __future__ import annotations

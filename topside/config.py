@@ -169,6 +169,14 @@ class LoadConfig:
     afterwards; no payload lands or leaves meanwhile (0 = no tare). A payload that lands this soon after a new
     goal is taken for model error. At 5 s the calibrated pitched bead arm, still settling, announced a 0.13 kg
     payload that was not there (docs/EXPERIMENTS.md)."""
+    capstan_friction: float = 0.0
+    """The tendons' friction coefficient on the beads' eyelets, with which the load observer takes each load cell's
+    tension back to the arm's side (topside/capstan.py; 0 = off, the default). 0.1 (polymer line on PLA) took out
+    about 70 % of the friction's share of the payload estimate's over-read while the law reels in, on the bead twin
+    (docs/EXPERIMENTS.md); off until the task figures and the soak are made with it."""
+    capstan_wrap_rad: float = 0.16
+    """... and each segment's eyelet misalignment a tendon passes, beside the bends (rad): an estimate, 0.01 rad per
+    bead over a 16-bead segment."""
     landing_fit_s: float = 0.1
     """The landing detector (topside/landing.py): how long after a tip load lands (or leaves) its weight is read
     from the arm's first answer and the improved law's integral given the tendon change that holds it (0 = off).
@@ -356,6 +364,8 @@ class TopsideConfig:
         _check(self.load.filter_s >= 0 and self.load.report_filter_s >= 0 and self.load.confirm_s >= 0
                and self.load.tare_s >= 0, "load", "filter_s, report_filter_s, confirm_s and tare_s must be >= 0")
         _check(self.load.detect_kg > 0, "load.detect_kg", "must be > 0")
+        _check(0.0 <= self.load.capstan_friction <= 1.0 and 0.0 <= self.load.capstan_wrap_rad <= 2.0 * math.pi,
+               "load", "capstan_friction must lie in [0, 1] and capstan_wrap_rad in [0, 2 pi]")
         _check(self.load.landing_fit_s >= 0 and self.load.landing_after_s >= 0 and self.load.landing_calm_s >= 0
                and self.load.landing_calm_deg > 0 and self.load.landing_min_N > 0, "load",
                "landing_fit_s, landing_after_s and landing_calm_s must be >= 0, landing_calm_deg and "

@@ -25,6 +25,7 @@ import numpy as np
 from pcc.rotations import quaternion_from_rpy_deg
 from protocol import ArmState, ImuBatch, ProtocolError, Received, Transport, decode, keys
 from protocol.transport import Publisher
+from topside.capstan import CapstanCompensation
 from topside.commands import CommandHandler, ReplayGuard
 from topside.config import TopsideConfig
 from topside.controllers import make_controller
@@ -64,6 +65,9 @@ class TopsideNode:
         self.load = LoadObserver(self.geometry, config.model, config.load, self.reporter,
                                  imu_from_end_m=config.shape.imu_from_end_m)
         self.landing = LandingDetector(self.geometry, config.load, 1.0 / config.control.rate_hz, self.reporter)
+        self.capstan = CapstanCompensation(self.geometry.n_segments, self.geometry.tendons_per_segment,
+                                           config.load.capstan_friction, config.load.capstan_wrap_rad,
+                                           config.model.tendon_stiffness_N_per_m)
         self.zeroing = ZeroProcedure(config, self.hardware, self.reporter)
         self.hardware.on_zero_shifted = lambda now_s: self.zeroing.save(now_s, self.estimator)
         self.guard = ReplayGuard(self.reporter)
@@ -298,7 +302,10 @@ class TopsideNode:
             self._observe_load(now_s, dt)
 
     def _observe_load(self, now_s: float, dt: float) -> np.ndarray:
-        return self.load.update(now_s, self.q, self.hardware.tensions, self.estimator, self._base_quat, dt,
+        tensions = self.hardware.tensions
+        if self.capstan.enabled:
+            tensions = self.capstan.arm_side(self.q, tensions, self.hardware.l_present)
+        return self.load.update(now_s, self.q, tensions, self.estimator, self._base_quat, dt,
                                 goal_q=self.commands.goal.q)
 
     def _command(self, now_s: float, dt: float, held: bool = False) -> None:

@@ -281,10 +281,7 @@ class BeadArm:
                       dt_s / n_sub * 1e3, float(np.abs(data.qvel).max()), self.divergences)
             self._divergence_told_s = time_s
         data.qvel[:] = 0.0
-        mujoco.mj_forward(model, data)
-        self._fresh = False
-        self._measure_tendons()
-        self._arm_N, self._drive_N = self._tendon_tensions(self._length_m)
+        self._close_period()
 
     def _integrate(self, dt_s: float, n_sub: int, time_s: float) -> None:
         model, data = self.model, self.data
@@ -302,9 +299,12 @@ class BeadArm:
             arm, _ = self._tendon_tensions(chords.length_m)
             self._apply_loads(time_s + sub * h, arm)
             mujoco.mj_step2(model, data)
-        # Poses and tendon paths at the end of the period, for the readings and the next band; mj_step1
-        # (kinematics and all) so that the next period's first step need not repeat it.
-        mujoco.mj_step1(model, data)
+        self._close_period()
+
+    def _close_period(self) -> None:
+        """Poses and tendon paths at the end of the period, for the readings and the next band; mj_step1
+        (kinematics and all) so that the next period's first step need not repeat it."""
+        mujoco.mj_step1(self.model, self.data)
         self._fresh = True
         self._measure_tendons()
         self._arm_N, self._drive_N = self._tendon_tensions(self._length_m)

@@ -243,6 +243,26 @@ def _tip_and_jacobian_compiled(k: np.ndarray, lengths: np.ndarray) -> tuple[np.n
 
 
 @njit(cache=True)
+def _point_jacobians_compiled(k: np.ndarray, lengths: np.ndarray, points: int) -> np.ndarray:
+    """``dp/dk`` (n points, 3, 2n) of the points at fractions ``f = (j + 1/2) / points`` of each segment's arc: the
+    point at ``f L_i`` on segment i is the tip of the arm cut there, its last arc ``f L_i`` long and bent by
+    ``f k_i`` (the coordinates are bend angles), so its column for ``k_i`` is ``f`` times the cut tip's."""
+    n = k.shape[0]
+    out = np.zeros((n * points, 3, 2 * n))
+    for i in range(n):
+        cut = lengths[: i + 1].copy()
+        head = k[: i + 1].copy()
+        for j in range(points):
+            f = (j + 0.5) / points
+            cut[i] = f * lengths[i]
+            head[i, 0], head[i, 1] = f * k[i, 0], f * k[i, 1]
+            _, jac = _tip_and_jacobian_compiled(head, cut)
+            out[i * points + j, :, : 2 * (i + 1)] = jac
+            out[i * points + j, :, 2 * i: 2 * i + 2] *= f
+    return out
+
+
+@njit(cache=True)
 def _frames_compiled(k: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     """Compiled ``frames_kappa``: the chain ``T_0^i`` as an ``(n+1, 4, 4)`` array."""
     n = k.shape[0]
@@ -745,6 +765,19 @@ class ArmGeometry:
         out = _weight_forces_compiled(np.ascontiguousarray(kk), self.segment_lengths_m, float(g[0]), float(g[1]),
                                       float(g[2]), np.ascontiguousarray(w), int(points), float(payload_N))
         return out.reshape(self.n_segments, 2)
+
+    def point_jacobians_kappa(self, k: Any, points: int = 4) -> np.ndarray:
+        """``dp/dk`` ``(n points, 3, 2n)`` of the points ``weight_forces_kappa`` lumps the weights on, at
+        ``(j + 1/2) / points`` of each segment's arc, segment by segment (a point moves with the curvatures up to
+        its own segment only).
+
+        Example (paper arm, straight, 1 point): segment 1's point, half way along it, moves by ``f^2 L_1 / 2``
+        ``= 0.0417`` m per unit of ``k_x1``, along x (as in ``weight_forces_kappa``'s example).
+        """
+        kk = self._check_q(k, "k")
+        if int(points) < 1:
+            raise ValueError(f"points must be >= 1, got {points!r}")
+        return _point_jacobians_compiled(np.ascontiguousarray(kk), self.segment_lengths_m, int(points))
 
     def position_jacobian(self, q: Any, coords: str = "phitheta") -> np.ndarray:
         """Analytic Jacobian of the tip position, shape ``(3, 2n)``.

@@ -15,11 +15,11 @@ per segment passed, the eyelets' own misalignment.
 
 Assumptions, and where they fail: the friction is Coulomb with one coefficient ``load.capstan_friction`` along the
 whole path; only the spool's travel slides the line (the arm's own bending, which lengthens or shortens the path
-too, is left out); the line sticks nowhere but turns round over one stretch length. It is off by default
-(``capstan_friction = 0``): measured in docs/EXPERIMENTS.md (*The twin as built*, a capstan model of the load
-cells), it takes out about 70 % of what the friction adds to the load observer's payload estimate while the law
-reels in, but it changes the statics the shape estimate's payload comes from, and the task figures and the soak
-have not been re-made with it.
+too, is left out); the line sticks nowhere but turns round over one stretch length. Measured in
+docs/EXPERIMENTS.md (*The twin as built*, a capstan model of the load cells; *The arm's motion in the load
+observer*), it takes out about 70 % of what the friction adds to the load observer's payload estimate while the
+law reels in. On by default (``capstan_friction = 0.1``); an arm whose cells read the tension inside it (the PCC
+twin) has no such friction, and there the model reads a little that is not there.
 
 Example: a tendon of segment 1 at 20 N, the segment bent 40 deg, ``capstan_friction = 0.1`` and 0.16 rad of wrap
 per segment: ``beta = 0.698 + 0.16 = 0.858`` rad; once its spool has reeled in a millimetre, ``s = 1`` and the arm

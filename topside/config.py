@@ -106,6 +106,17 @@ class NominalModelConfig:
     load observer's statics (topside/load.py)."""
     payload_density_kg_m3: float = 7850.0
     """Density a payload is taken to have (steel), to turn its weight in water into a mass (topside/load.py)."""
+    segment_mass_kg: tuple[float, ...] = (0.18, 0.18, 0.18)
+    """Mass in air per segment, for the arm's inertia in the load observer (topside/motion.py): 16 PLA beads of
+    10 g (the paper, Section II-A), the IMU's resin, the 2 mm NiTi rod (6.45 g/cm^3)."""
+    arm_width_m: float = 0.062
+    """The beads' width (the paper: 62 mm): the water the arm carries along (added mass) and its drag."""
+    added_mass_coefficient: float = 1.0
+    """Added mass of the arm moving across, per volume of a cylinder of ``arm_width_m`` (circular cylinder:
+    1.0, DNV-RP-C205)."""
+    drag_coefficient: float = 1.2
+    """The arm's drag across, on its width (circular cylinder at sub-critical Reynolds numbers: 1.0-1.2,
+    DNV-RP-C205)."""
 
 
 SHAPE_MODELS = ("rod", "pcc")
@@ -158,6 +169,11 @@ class LoadConfig:
     """Time constant (s) of the low-pass on the statics residual that the feed-forward uses."""
     report_filter_s: float = 0.4
     """Time constant (s) of the payload estimate published and used for the payload events."""
+    motion: bool = True
+    """Take the arm's own motion out of the residual: the tendons' pull on its inertia with the water it carries
+    and on the water's drag (topside/motion.py; false: the statics alone)."""
+    velocity_filter_s: float = 0.1
+    """Time constant (s) of the low-pass on the curvature whose difference is the arm's velocity there."""
     detect_kg: float = 0.1
     """A payload above this lands, below half of it leaves ... (twice what the nominal statics' error reads as
     payload at a held bead-twin posture: at 0.05 kg, 0.05-0.07 kg "landed" at four of nine task targets)."""
@@ -169,11 +185,12 @@ class LoadConfig:
     afterwards; no payload lands or leaves meanwhile (0 = no tare). A payload that lands this soon after a new
     goal is taken for model error. At 5 s the calibrated pitched bead arm, still settling, announced a 0.13 kg
     payload that was not there (docs/EXPERIMENTS.md)."""
-    capstan_friction: float = 0.0
+    capstan_friction: float = 0.1
     """The tendons' friction coefficient on the beads' eyelets, with which the load observer takes each load cell's
-    tension back to the arm's side (topside/capstan.py; 0 = off, the default). 0.1 (polymer line on PLA) took out
-    about 70 % of the friction's share of the payload estimate's over-read while the law reels in, on the bead twin
-    (docs/EXPERIMENTS.md); off until the task figures and the soak are made with it."""
+    tension back to the arm's side (topside/capstan.py; 0 = off). 0.1: polymer line on PLA eyelets, 0.1-0.2 (an
+    estimate). On the bead twin it takes out about 70 % of the friction's share of the payload estimate's
+    over-read while the law reels in (docs/EXPERIMENTS.md); on an arm whose cells read the arm's own tension (the
+    PCC twin) it reads friction that is not there."""
     capstan_wrap_rad: float = 0.16
     """... and each segment's eyelet misalignment a tendon passes, beside the bends (rad): an estimate, 0.01 rad per
     bead over a 16-bead segment."""
@@ -364,6 +381,11 @@ class TopsideConfig:
         _check(self.load.filter_s >= 0 and self.load.report_filter_s >= 0 and self.load.confirm_s >= 0
                and self.load.tare_s >= 0, "load", "filter_s, report_filter_s, confirm_s and tare_s must be >= 0")
         _check(self.load.detect_kg > 0, "load.detect_kg", "must be > 0")
+        _check(self.load.velocity_filter_s >= 0, "load.velocity_filter_s", "must be >= 0")
+        m = self.model
+        _check(m.arm_width_m > 0 and m.added_mass_coefficient >= 0 and m.drag_coefficient >= 0
+               and all(v >= 0 for v in m.segment_mass_kg), "model",
+               "arm_width_m must be > 0, added_mass_coefficient, drag_coefficient and segment_mass_kg >= 0")
         _check(0.0 <= self.load.capstan_friction <= 1.0 and 0.0 <= self.load.capstan_wrap_rad <= 2.0 * math.pi,
                "load", "capstan_friction must lie in [0, 1] and capstan_wrap_rad in [0, 2 pi]")
         _check(self.load.landing_fit_s >= 0 and self.load.landing_after_s >= 0 and self.load.landing_calm_s >= 0
@@ -379,8 +401,9 @@ class TopsideConfig:
         _check(self.shape.model in SHAPE_MODELS, "shape.model", f"must be one of {', '.join(SHAPE_MODELS)}")
         _check(self.shape.heading_offset_max_deg >= 0 and self.shape.heading_spread_max_deg >= 0, "shape",
                "heading_offset_max_deg and heading_spread_max_deg must be >= 0")
-        for section, key in (("model", "segment_wet_weight_N"), ("shape", "zero_friction_Nm"),
-                             ("shape", "imu_mount_yaw_deg"), ("shape", "imu_from_end_m")):
+        for section, key in (("model", "segment_wet_weight_N"), ("model", "segment_mass_kg"),
+                             ("shape", "zero_friction_Nm"), ("shape", "imu_mount_yaw_deg"),
+                             ("shape", "imu_from_end_m")):
             values = getattr(getattr(self, section), key)
             _check(len(values) in (1, 3, n), f"{section}.{key}", f"needs {n} values (or one for every segment)")
             if len(values) != n:  # the default (or one value) for every segment

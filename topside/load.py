@@ -4,8 +4,10 @@ A statics-residual disturbance observer in curvature coordinates. The arm's stat
 section 4.7) are ``Q_ext = K k + A^T tau``; the observer takes out what the nominal model knows, the
 segments' own weight in water ``Q_w(k)``, and low-passes the rest:
 
-    d = lowpass(K_nom k + A^T tau_meas - Q_w(k))                  (2n,), N m per unit of curvature
+    d = lowpass(K_nom k + A^T tau_meas - Q_w(k) + Q_motion)       (2n,), N m per unit of curvature
 
+``Q_motion`` is what the tendons spend on the arm's own motion, its inertia with the water it carries and the
+water's drag (topside/motion.py, ``load.motion``; 0 at rest), so that ``d`` is the load while the arm moves too.
 ``tau_meas`` are the twelve load cells, ``k`` the IMU estimate, gravity in the base frame comes from the base
 IMU (``Estimator.gravity_in_base``). ``d`` is split into a tip payload and what is left:
 
@@ -24,8 +26,8 @@ For ``load.tare_s`` after the goal changes, the published weight stays what was 
 no payload) and what ``w`` reads beyond it becomes the tare, taken out of ``w`` afterwards. So a payload is what
 changed at a held goal; one that lands within ``tare_s`` of a new goal is taken for model error.
 
-Assumptions, and where they fail: the arm is near static (inertia, drag and hinge damping are left out, so
-during a fast transient ``d`` lags the load by the arm's own motion); bead friction adds up to its band
+Assumptions, and where they fail: the arm's motion is that of the nominal PCC arm in still water (its mass,
+added mass and drag nominal, topside/motion.py; hinge damping left out); bead friction adds up to its band
 (0.03-0.5 N m on segment 1 of the twin) in any direction; a tendon's measured tension acts at the nominal
 radius; the payload hangs at the tip, and its lever on the IMU curvature is taken on the arcs between the IMU
 stations (``shape.imu_from_end_m``, topside/shape.py), the last IMU's straight bead beyond them left out. The
@@ -48,6 +50,7 @@ from numba import njit
 
 from pcc.geometry import ArmGeometry, to_kappa
 from topside.config import LoadConfig, NominalModelConfig
+from topside.motion import ArmMotion
 from topside.shape import MASS_POINTS, station_arcs
 
 G_M_S2 = 9.80665
@@ -87,6 +90,7 @@ class LoadObserver:
         n = geometry.n_segments
         # The curvature coordinates are the IMUs': the payload's lever on them is measured on their arcs.
         self._arcs, _ = station_arcs(geometry, imu_from_end_m)
+        self._motion = ArmMotion(self._arcs, model, load.velocity_filter_s) if load.motion else None
         self._n = n
         self._a_t = np.array(geometry.tendon_jacobian_kappa()).T  # (2n, n n_t)
         self._stiffness = np.repeat(np.asarray(model.bending_stiffness_Nm_per_rad, dtype=float), 2)
@@ -107,6 +111,8 @@ class LoadObserver:
     def reset(self) -> None:
         """Forget the filters (after a zero or a restart); the payload state is kept."""
         self._fast = self._slow = None
+        if self._motion is not None:
+            self._motion.reset()
 
     def weight_forces(self, k: np.ndarray) -> np.ndarray:
         """The nominal generalised force of the segments' wet weight at ``k`` (n, 2), flattened (2n,)."""
@@ -127,6 +133,8 @@ class LoadObserver:
         self.gravity = estimator.gravity_in_base(base_imu_wxyz)
         k = to_kappa(q)
         raw = self.residual(k, tensions_N)
+        if self._motion is not None:
+            raw = raw + self._motion.motion_force(k, dt_s, self.estimate.payload_kg)
         self._fast = _lowpass(self._fast, raw, dt_s, self.config.filter_s)
         self._slow = _lowpass(self._slow, raw, dt_s, self.config.report_filter_s)
         _, jac = self._arcs.tip_position_and_jacobian_kappa(k)

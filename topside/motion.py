@@ -39,6 +39,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from pcc.geometry import ArmGeometry
 from topside.config import NominalModelConfig
@@ -85,13 +86,11 @@ class ArmMotion:
         """``p = M(k) k_dot`` and ``Q_drag`` (each (2n,)) at curvature ``k`` (n, 2) and rate ``k_dot`` (2n,),
         with ``payload_kg`` at the tip."""
         jac = self.geometry.point_jacobians_kappa(k, MASS_POINTS)  # (points, 3, 2n)
-        v = jac @ k_dot  # (points, 3)
-        speed = np.sqrt(np.einsum("pi,pi->p", v, v))
-        momentum = np.einsum("p,pij,pi->j", self._point_mass, jac, v)
-        drag = -np.einsum("p,pij,pi->j", self._point_drag * speed, jac, v)
+        rate = np.ascontiguousarray(k_dot, dtype=float)
+        momentum, drag = _momentum_and_drag(jac, rate, self._point_mass, self._point_drag)
         if payload_kg > 0.0:
             _, tip = self.geometry.tip_position_and_jacobian_kappa(k)
-            momentum = momentum + payload_kg * self._payload_inertia * tip.T @ (tip @ k_dot)
+            momentum = momentum + payload_kg * self._payload_inertia * tip.T @ (tip @ rate)
         return momentum, drag
 
     def motion_force(self, k: np.ndarray, dt_s: float, payload_kg: float = 0.0) -> np.ndarray:
@@ -109,6 +108,28 @@ class ArmMotion:
         rate = (momentum - self._momentum) / dt_s
         self._momentum = momentum
         return rate - drag
+
+
+@njit(cache=True)
+def _momentum_and_drag(jac: np.ndarray, k_dot: np.ndarray, mass: np.ndarray, drag: np.ndarray) -> tuple[np.ndarray,
+                                                                                                        np.ndarray]:
+    """``sum_j m_j J_j^T v_j`` and ``-sum_j c_j |v_j| J_j^T v_j`` with ``v_j = J_j k_dot``, over the points of
+    ``jac`` (points, 3, 2n) (compiled: numba, cached next to this file)."""
+    points, _, m = jac.shape
+    momentum = np.zeros(m)
+    force = np.zeros(m)
+    for j in range(points):
+        v0 = v1 = v2 = 0.0
+        for c in range(m):
+            v0 += jac[j, 0, c] * k_dot[c]
+            v1 += jac[j, 1, c] * k_dot[c]
+            v2 += jac[j, 2, c] * k_dot[c]
+        speed = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+        for c in range(m):
+            along = jac[j, 0, c] * v0 + jac[j, 1, c] * v1 + jac[j, 2, c] * v2
+            momentum[c] += mass[j] * along
+            force[c] -= drag[j] * speed * along
+    return momentum, force
 
 
 __all__ = ["ArmMotion"]

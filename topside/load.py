@@ -33,8 +33,9 @@ radius; the payload hangs at the tip, and its lever on the IMU curvature is take
 stations (``shape.imu_from_end_m``, topside/shape.py), the last IMU's straight bead beyond them left out. The
 load cells measure the tension the servos' own motion makes at once, so a filter much faster than the arm's
 modes would feed the feed-forward's own pull back into it: the time constants are measured in
-docs/EXPERIMENTS.md. On the bead twin the static residual still over-reads a tip payload by a tenth or more
-(the chain's hinge nodes and tendon routing, docs/EXPERIMENTS.md).
+docs/EXPERIMENTS.md. On the bead twin 300 g reads 17 % over at worst 2 s after it lands, most of it the capstan
+model's error while the law reels in, and 0.26-0.34 kg from then on (docs/EXPERIMENTS.md, *The arm's motion in
+the load observer*).
 
 Example: a straight, weightless arm whose tendons all read 10 N has ``d = 0`` and no payload; tendon 0
 (sigma = 45 deg) reading 20 N more gives ``A^T tau`` on segment 1 of ``-0.025 * 20 * (cos 45, sin 45)``

@@ -78,7 +78,7 @@ def test_the_momentum_is_twice_the_kinetic_energy_and_the_drag_only_takes_power(
     assert (with_payload - momentum) @ rate == pytest.approx(extra * np.sum((tip @ rate) ** 2), rel=1e-9)
 
 
-def test_at_rest_it_takes_nothing_and_a_jump_of_the_estimate_is_not_motion():
+def test_at_rest_it_takes_nothing_and_a_jump_or_a_dead_estimate_is_not_motion():
     motion = ArmMotion(GEOMETRY, NominalModelConfig(), 0.1)
     np.testing.assert_array_equal(motion.motion_force(BENT, 0.02), np.zeros(6))
     for _ in range(5):
@@ -87,6 +87,11 @@ def test_at_rest_it_takes_nothing_and_a_jump_of_the_estimate_is_not_motion():
     jumped[0, 0] += 2 * MAX_STEP_RAD  # a new zero moves the estimate at once
     np.testing.assert_array_equal(motion.motion_force(jumped, 0.02), np.zeros(6))
     np.testing.assert_array_equal(motion.velocity, np.zeros(6))
+    broken = jumped.copy()
+    broken[1, 1] = math.nan  # a dead sensor's estimate: nothing, and the next good one starts from rest
+    np.testing.assert_array_equal(motion.motion_force(broken, 0.02), np.zeros(6))
+    np.testing.assert_array_equal(motion.motion_force(jumped, 0.02), np.zeros(6))
+    assert np.all(np.isfinite(motion.motion_force(jumped + 0.01, 0.02)))
 
 
 def _lowpass(x: np.ndarray, tau_s: float, dt_s: float) -> np.ndarray:

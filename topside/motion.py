@@ -27,8 +27,8 @@ Assumptions, and where they fail: the arm bends as PCC arcs between the IMU stat
 its middle a little differently); the added mass and the drag act on the whole velocity of each point (the
 axial part, along the backbone, has neither, but the arm's bending moves it across); the water is still; the
 velocity comes from the IMU estimate, so its noise enters ``dp/dt`` (the observer's low-pass takes it out), and
-a jump of the estimate (a new zero) is not motion: a step of more than ``MAX_STEP_RAD`` in one period starts
-the velocity again from rest.
+a jump of the estimate (a new zero) is not motion: a step of more than ``MAX_STEP_RAD`` in one period, or an
+estimate that is not finite, starts the velocity again from rest.
 
 Example: the paper's arm (0.18 kg a segment, beads 62 mm wide) carries 1.01 kg of water per segment across:
 a segment-1 bend of 1 rad/s^2, the arm straight and still, takes 0.69 N m from the tendons beyond the statics.
@@ -96,6 +96,9 @@ class ArmMotion:
     def motion_force(self, k: np.ndarray, dt_s: float, payload_kg: float = 0.0) -> np.ndarray:
         """``dp/dt - Q_drag`` (2n,): what the tendons spend on the arm's motion this period, beyond the statics."""
         flat = np.asarray(k, dtype=float).reshape(-1)
+        if not np.all(np.isfinite(flat)):  # no estimate: no motion, and nothing of it kept
+            self.reset()
+            return np.zeros_like(flat)
         if self._smooth is None or dt_s <= 0.0 or np.max(np.abs(flat - self._smooth)) > MAX_STEP_RAD:
             self.reset()
             self._smooth = flat.copy()

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from pcc.geometry import to_kappa
+from pcc.geometry import from_kappa, to_kappa
 from topside.config import TopsideConfig
 from topside.controllers import ImprovedController, degrees_to_q
 from topside.estimation import Estimator
@@ -45,7 +45,8 @@ def test_a_known_payload_in_the_nominal_statics_is_estimated_exactly_with_its_di
         for _ in range(400):
             observer.update(0.0, Q, tensions, estimator, None, 0.02)
         assert math.isclose(observer.estimate.payload_kg, mass, abs_tol=1e-6)
-        assert np.allclose(observer.estimate.disturbance_Nm, 0.0, atol=1e-6)
+        # (the fit's fade toward a straight arm, UNWEIGHABLE_M, leaves 2e-6 of the weight's 2 N m here)
+        assert np.allclose(observer.estimate.disturbance_Nm, 0.0, atol=1e-5)
     assert np.allclose(observer.estimate.direction, [0.0, 0.0, -1.0], atol=1e-6)
     assert observer.state_fields()["payload_kg"] == observer.estimate.payload_kg
 
@@ -96,6 +97,33 @@ def test_the_models_error_at_a_new_goal_is_tared_and_a_payload_is_carried_throug
     assert math.isclose(hold(other, 0.25, config.load.tare_s), 0.3, abs_tol=1e-3)  # tared again around it
     assert hold(other, -0.05, 3.0) < 1e-3  # it leaves
     assert [c for c, _ in reporter.events] == ["payload_landed", "payload_left"]
+
+
+def test_a_straight_arm_cannot_weigh_and_a_noisy_one_does_not_run_away():
+    # Straight up under gravity a tip weight bends nothing (J_tip^T g = 0): the residual's noise there is no
+    # payload. With the motion model on, the payload's own inertia enters the residual, so a weight read from
+    # noise used to feed itself: on the soak's straight calibration posture it ran to 1e6 kg within seconds and
+    # every ArmState was refused for it (its schema stops at 1e6).
+    config = TopsideConfig()
+    reporter = _Reporter()
+    observer = LoadObserver(config.geometry, config.model, config.load, reporter)
+    estimator = Estimator(config.geometry)
+    straight = np.zeros((3, 2))
+    tensions = _balanced_tensions(observer, config, straight, 0.0)
+    rng = np.random.default_rng(3)
+    t, worst = 0.0, 0.0
+    for _ in range(3000):  # 60 s; IMU noise of 0.02 deg and 0.05 N per cell
+        t += 0.02
+        q = from_kappa(rng.normal(scale=math.radians(0.02), size=(3, 2)))
+        observer.update(t, q, tensions + rng.normal(scale=0.05, size=12), estimator, None, 0.02)
+        worst = max(worst, observer.estimate.payload_kg)
+    assert worst < 0.5 * config.load.detect_kg
+    assert reporter.events == []
+    # Whatever the estimate holds, the state it publishes is finite and within the schema.
+    observer.estimate.payload_kg = float("inf")
+    observer.estimate.disturbance_Nm[0] = float("nan")
+    fields = observer.state_fields()
+    assert fields["payload_kg"] == 1e6 and all(math.isfinite(v) for v in fields["load_Nm"])
 
 
 def test_a_payload_landing_and_leaving_are_events_after_the_confirmation_time():

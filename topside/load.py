@@ -13,6 +13,8 @@ IMU (``Estimator.gravity_in_base``). ``d`` is split into a tip payload and what 
 
     d = J_tip(k)^T F + r,    F = w g_hat,    w = (s . d) / (s . s),  s = J_tip^T g_hat
 
+(faded to 0 where the arm, near straight along gravity, cannot weigh: ``UNWEIGHABLE_M``)
+
 ``w`` is the payload's weight in water (N), ``mass = w / (g (1 - rho_water / rho_payload))`` with the nominal
 payload density; the direction is that of a ridge least-squares fit of the whole tip force ``F`` (3
 unknowns from 2n equations); ``r`` is the generalised disturbance of pushes elsewhere, friction and model
@@ -44,6 +46,7 @@ Example: a straight, weightless arm whose tendons all read 10 N has ``d = 0`` an
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -59,6 +62,13 @@ WATER_DENSITY_KG_M3 = 1000.0
 SETTLED_FRACTION = 0.05
 """A landing is announced once the estimate moved by less than this fraction over ``load.confirm_s``."""
 RIDGE_N = 0.05
+UNWEIGHABLE_M = 0.03
+"""``|J_tip^T g|`` (m) around which a tip weight stops bending the arm (its bends within about 1 deg of straight
+along gravity): the weight is fitted as ``w = (s . d) ss / (ss^2 + UNWEIGHABLE_M^4)`` with ``s = J_tip^T g`` and ``ss
+= s . s``, the least-squares ``(s . d) / ss`` wherever the arm is bent (within 1e-5 of it at the disturbance goal)
+and fading to 0 as ``s`` does, instead of dividing the residual's noise by nothing (a straight arm cannot weigh)."""
+PAYLOAD_MAX_KG = 1e6
+"""The largest payload an ArmState carries (its schema's bound): a larger estimate is published as this."""
 """Ridge weight of the tip-force fit, relative to the largest squared singular value of ``J_tip``."""
 
 
@@ -140,9 +150,10 @@ class LoadObserver:
         self._slow = _lowpass(self._slow, raw, dt_s, self.config.report_filter_s)
         _, jac = self._arcs.tip_position_and_jacobian_kappa(k)
         s = jac.T @ self.gravity
-        ss = max(float(s @ s), 1e-12)
-        w_fast = float(s @ self._fast) / ss
-        w_slow = float(s @ self._slow) / ss
+        ss = float(s @ s)
+        fit = ss / (ss * ss + UNWEIGHABLE_M**4)
+        w_fast = float(s @ self._fast) * fit
+        w_slow = float(s @ self._slow) * fit
         e = self.estimate
         settling = self._tare(now_s, w_slow, goal_q)
         w_slow -= self._tare_N
@@ -198,8 +209,9 @@ class LoadObserver:
     def state_fields(self) -> dict:
         """The ArmState fields of the estimate."""
         e = self.estimate
-        return {"payload_kg": float(e.payload_kg), "payload_dir": e.direction.tolist(),
-                "load_Nm": e.disturbance_Nm.tolist()}
+        payload = 0.0 if math.isnan(e.payload_kg) else min(max(float(e.payload_kg), 0.0), PAYLOAD_MAX_KG)
+        return {"payload_kg": payload, "payload_dir": _finite(e.direction).tolist(),
+                "load_Nm": _finite(e.disturbance_Nm).tolist()}
 
 
 @njit(cache=True)
@@ -212,6 +224,11 @@ def _tip_force_direction(jac: np.ndarray, gravity: np.ndarray, weight_N: float, 
     force = weight_N * gravity + np.linalg.solve(normal + ridge * np.eye(3), jac @ rest_Nm)
     norm = np.sqrt(force[0] * force[0] + force[1] * force[1] + force[2] * force[2])
     return force / norm if norm > 1e-9 else np.zeros(3)
+
+
+def _finite(values: np.ndarray) -> np.ndarray:
+    """``values`` with NaN as 0 and an infinity as the largest float: an ArmState carries finite numbers only."""
+    return values if np.isfinite(values).all() else np.nan_to_num(values)
 
 
 def _lowpass(state: np.ndarray | None, x: np.ndarray, dt_s: float, tau_s: float) -> np.ndarray:

@@ -56,6 +56,7 @@ from pcc.geometry import ArmGeometry, to_kappa
 from topside.config import LoadConfig, NominalModelConfig
 from topside.motion import ArmMotion
 from topside.shape import MASS_POINTS, station_arcs
+from topside.small_arrays import finite
 
 G_M_S2 = 9.80665
 WATER_DENSITY_KG_M3 = 1000.0
@@ -144,11 +145,11 @@ class LoadObserver:
         self.gravity = estimator.gravity_in_base(base_imu_wxyz)
         k = to_kappa(q)
         raw = self.residual(k, tensions_N)
+        _, jac = self._arcs.tip_position_and_jacobian_kappa(k)
         if self._motion is not None:
-            raw = raw + self._motion.motion_force(k, dt_s, self.estimate.payload_kg)
+            raw = raw + self._motion.motion_force(k, dt_s, self.estimate.payload_kg, tip_jacobian=jac)
         self._fast = _lowpass(self._fast, raw, dt_s, self.config.filter_s)
         self._slow = _lowpass(self._slow, raw, dt_s, self.config.report_filter_s)
-        _, jac = self._arcs.tip_position_and_jacobian_kappa(k)
         s = jac.T @ self.gravity
         ss = float(s @ s)
         fit = ss / (ss * ss + UNWEIGHABLE_M**4)
@@ -210,8 +211,8 @@ class LoadObserver:
         """The ArmState fields of the estimate."""
         e = self.estimate
         payload = 0.0 if math.isnan(e.payload_kg) else min(max(float(e.payload_kg), 0.0), PAYLOAD_MAX_KG)
-        return {"payload_kg": payload, "payload_dir": _finite(e.direction).tolist(),
-                "load_Nm": _finite(e.disturbance_Nm).tolist()}
+        return {"payload_kg": payload, "payload_dir": finite(e.direction).tolist(),
+                "load_Nm": finite(e.disturbance_Nm).tolist()}
 
 
 @njit(cache=True)
@@ -224,11 +225,6 @@ def _tip_force_direction(jac: np.ndarray, gravity: np.ndarray, weight_N: float, 
     force = weight_N * gravity + np.linalg.solve(normal + ridge * np.eye(3), jac @ rest_Nm)
     norm = np.sqrt(force[0] * force[0] + force[1] * force[1] + force[2] * force[2])
     return force / norm if norm > 1e-9 else np.zeros(3)
-
-
-def _finite(values: np.ndarray) -> np.ndarray:
-    """``values`` with NaN as 0 and an infinity as the largest float: an ArmState carries finite numbers only."""
-    return values if np.isfinite(values).all() else np.nan_to_num(values)
 
 
 def _lowpass(state: np.ndarray | None, x: np.ndarray, dt_s: float, tau_s: float) -> np.ndarray:

@@ -81,20 +81,23 @@ class ArmMotion:
         self._smooth = self._momentum = None
         self.velocity = np.zeros(2 * self._n)
 
-    def momentum_and_drag(self, k: np.ndarray, k_dot: np.ndarray, payload_kg: float = 0.0) -> tuple[np.ndarray,
-                                                                                                      np.ndarray]:
+    def momentum_and_drag(self, k: np.ndarray, k_dot: np.ndarray, payload_kg: float = 0.0,
+                          tip_jacobian: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``p = M(k) k_dot`` and ``Q_drag`` (each (2n,)) at curvature ``k`` (n, 2) and rate ``k_dot`` (2n,),
-        with ``payload_kg`` at the tip."""
+        with ``payload_kg`` at the tip (``tip_jacobian``: the tip's ``(3, 2n)`` Jacobian at ``k`` if the caller
+        has it, else computed here)."""
         jac = self.geometry.point_jacobians_kappa(k, MASS_POINTS)  # (points, 3, 2n)
         rate = np.ascontiguousarray(k_dot, dtype=float)
         momentum, drag = _momentum_and_drag(jac, rate, self._point_mass, self._point_drag)
         if payload_kg > 0.0:
-            _, tip = self.geometry.tip_position_and_jacobian_kappa(k)
+            tip = self.geometry.tip_position_and_jacobian_kappa(k)[1] if tip_jacobian is None else tip_jacobian
             momentum = momentum + payload_kg * self._payload_inertia * tip.T @ (tip @ rate)
         return momentum, drag
 
-    def motion_force(self, k: np.ndarray, dt_s: float, payload_kg: float = 0.0) -> np.ndarray:
-        """``dp/dt - Q_drag`` (2n,): what the tendons spend on the arm's motion this period, beyond the statics."""
+    def motion_force(self, k: np.ndarray, dt_s: float, payload_kg: float = 0.0,
+                     tip_jacobian: np.ndarray | None = None) -> np.ndarray:
+        """``dp/dt - Q_drag`` (2n,): what the tendons spend on the arm's motion this period, beyond the statics
+        (``tip_jacobian`` as in ``momentum_and_drag``)."""
         flat = np.asarray(k, dtype=float).reshape(-1)
         if not np.all(np.isfinite(flat)):  # no estimate: no motion, and nothing of it kept
             self.reset()
@@ -102,12 +105,12 @@ class ArmMotion:
         if self._smooth is None or dt_s <= 0.0 or np.max(np.abs(flat - self._smooth)) > MAX_STEP_RAD:
             self.reset()
             self._smooth = flat.copy()
-            self._momentum, _ = self.momentum_and_drag(k, self.velocity, payload_kg)
+            self._momentum, _ = self.momentum_and_drag(k, self.velocity, payload_kg, tip_jacobian)
             return np.zeros_like(flat)
         previous = self._smooth
         self._smooth = previous + (dt_s / (self.velocity_filter_s + dt_s)) * (flat - previous)
         self.velocity = (self._smooth - previous) / dt_s
-        momentum, drag = self.momentum_and_drag(k, self.velocity, payload_kg)
+        momentum, drag = self.momentum_and_drag(k, self.velocity, payload_kg, tip_jacobian)
         rate = (momentum - self._momentum) / dt_s
         self._momentum = momentum
         return rate - drag

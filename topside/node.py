@@ -36,6 +36,7 @@ from topside.landing import LandingDetector
 from topside.latency import LatencyMonitor
 from topside.load import LoadObserver
 from topside.safety import SafetyMachine
+from topside.small_arrays import finite
 from topside.tension import TensionSupervisor
 from topside.warmup import warm_up
 from topside.zeroing import Zeroed, ZeroProcedure, estimator_for
@@ -397,12 +398,8 @@ class TopsideNode:
             mode=self.safety.mode, controller=self.controller.name,
             q=self.q.reshape(-1).tolist(), q_d=goal.q.reshape(-1).tolist(),
             tip_xyz_m=tip.tolist(), tip_d_xyz_m=np.asarray(tip_d).tolist(),
-            tendon_lengths_m=hw.l_cmd.tolist(), tensions_N=_finite(hw.tensions).tolist(),
+            tendon_lengths_m=hw.l_cmd.tolist(), tensions_N=finite(hw.tensions).tolist(),
             motor_ticks=hw.motor_ticks.tolist(), faults=faults[:64], imu_seq=self.latency.seq,
             setpoint_id=goal.setpoint_id, **self.load.state_fields(), **self.commands.model.shape.state_fields(),
         ))
 
-
-def _finite(values: np.ndarray) -> np.ndarray:
-    """``values`` with NaN as 0 and an infinity as the largest float (``np.nan_to_num``), quick when all are finite."""
-    return values if np.isfinite(values).all() else np.nan_to_num(values)

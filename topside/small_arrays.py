@@ -11,7 +11,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["at_least", "clip", "clip_float", "maximum", "minimum", "row_norms"]
+__all__ = ["at_least", "clip", "clip_float", "finite", "maximum", "minimum", "row_norms"]
 
 
 def row_norms(x: np.ndarray) -> np.ndarray:
@@ -24,6 +24,13 @@ def clip(x: np.ndarray, lo: float, hi: float, out: np.ndarray | None = None) -> 
     """``np.clip(x, lo, hi, out=out)`` on floats, the same bits (NaN passes through).
     Example: ``clip(np.array([-2.0, 0.5, 3.0]), -1.0, 1.0)`` -> ``[-1.0, 0.5, 1.0]``."""
     return np.minimum(np.maximum(x, lo, out=out), hi, out=out)
+
+
+def finite(values: np.ndarray) -> np.ndarray:
+    """``values`` with NaN as 0 and an infinity as the largest float (``np.nan_to_num``), quick when all are finite
+    (what a message that carries finite numbers only is sent).
+    Example: ``finite(np.array([1.0, np.nan]))`` -> ``[1.0, 0.0]``."""
+    return values if np.isfinite(values).all() else np.nan_to_num(values)
 
 
 @njit(cache=True)

@@ -29,7 +29,9 @@ from pcc.geometry import from_kappa, to_kappa
 STEP_DEG = 2.0
 SETTLE_FRACTION = 0.1
 STEP_WATCH_S = 15.0
-SWEEP_HZ = (0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.7, 1.0, 1.4, 2.0, 3.0)
+SWEEP_HZ = (0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.7, 1.0, 1.4, 2.0, 3.0, 4.0, 6.0, 8.0, 10.0)
+"""Up to 10 Hz: the bead chain's tendon mode near 8 Hz is where a law with more gain or less filter lag rings
+(docs/EXPERIMENTS.md, *What the loop allows*); the control rate (50 Hz) still samples 10 Hz 5 times a period."""
 SWEEP_AMPLITUDE_M = 0.0005
 SWEEP_PERIODS = 4
 SWEEP_SETTLE_PERIODS = 1
@@ -124,26 +126,48 @@ def frequency_sweep(system, injector: _Injector) -> list[dict]:
 
 
 def margins(rows: list[dict]) -> dict:
-    """Gain margin (x and dB) and phase margin (deg) from the sweep rows, linearly interpolated."""
-    gains = np.array([r["gain"] for r in rows])
-    phases = np.unwrap(np.radians([r["phase_deg"] for r in rows]))
-    freqs = np.array([r["freq_hz"] for r in rows])
-    out = {"gain_margin": None, "gain_margin_db": None, "phase_crossover_hz": None,
-           "phase_margin_deg": None, "gain_crossover_hz": None}
+    """Gain margin (x and dB) and phase margin (deg) from the sweep rows, linearly interpolated between them.
+
+    Every crossing on the grid is listed (``phase_crossovers``: where the phase passes -180 deg, with the gain
+    margin there; ``gain_crossovers``: where ``|L|`` passes 1, with the phase margin there), and the binding
+    ones head the result: the smallest gain margin and the smallest phase margin. A loop with a lightly damped
+    mode far above its bandwidth (the bead chain's tendon mode near 8 Hz) can cross twice, and the second
+    crossing is then the one that rings. The phase is read modulo 360 deg: ``x = angle(L) + 180`` wrapped to
+    (-180, 180], so that a crossing is a sign change of ``x`` through 0 (not through +-180) and the phase margin
+    is ``x`` (negative on the unstable side). Example: rows at 1 and 2 Hz with ``|L|`` 0.5 and 0.3 and phases
+    -170 and -190 deg cross -180 at 1.5 Hz with ``|L|`` 0.4: gain margin 2.5."""
+    gains = np.array([r["gain"] for r in rows], dtype=float)
+    freqs = np.array([r["freq_hz"] for r in rows], dtype=float)
+    x = _wrap_deg(np.array([r["phase_deg"] for r in rows], dtype=float) + 180.0)
+    phase_cross, gain_cross = [], []
     for i in range(len(rows) - 1):
-        crosses_one = (gains[i] - 1.0) * (gains[i + 1] - 1.0) <= 0 and gains[i] != gains[i + 1]
-        if out["gain_crossover_hz"] is None and crosses_one:
-            w = (1.0 - gains[i]) / (gains[i + 1] - gains[i])
-            out["gain_crossover_hz"] = float(freqs[i] + w * (freqs[i + 1] - freqs[i]))
-            out["phase_margin_deg"] = float(180.0 + np.degrees(phases[i] + w * (phases[i + 1] - phases[i])))
-        p0, p1 = phases[i] + math.pi, phases[i + 1] + math.pi
-        if out["phase_crossover_hz"] is None and p0 * p1 <= 0 and p0 != p1:
-            w = p0 / (p0 - p1)
+        step = _wrap_deg(x[i + 1] - x[i])  # the shorter way round from one point's phase to the next
+        if x[i] == 0.0 or (x[i] < 0.0) != (x[i] + step < 0.0):
+            w = 0.0 if step == 0.0 else -x[i] / step
             g = gains[i] + w * (gains[i + 1] - gains[i])
-            out["phase_crossover_hz"] = float(freqs[i] + w * (freqs[i + 1] - freqs[i]))
-            out["gain_margin"] = float(1.0 / g)
-            out["gain_margin_db"] = float(-20.0 * math.log10(g))
+            phase_cross.append({"freq_hz": float(freqs[i] + w * (freqs[i + 1] - freqs[i])),
+                                "gain_margin": float(1.0 / g) if g > 0.0 else None})
+        if (gains[i] - 1.0) * (gains[i + 1] - 1.0) <= 0.0 and gains[i] != gains[i + 1]:
+            w = (1.0 - gains[i]) / (gains[i + 1] - gains[i])
+            gain_cross.append({"freq_hz": float(freqs[i] + w * (freqs[i + 1] - freqs[i])),
+                               "phase_margin_deg": float(_wrap_deg(x[i] + w * step))})
+    out = {"gain_margin": None, "gain_margin_db": None, "phase_crossover_hz": None,
+           "phase_margin_deg": None, "gain_crossover_hz": None,
+           "phase_crossovers": phase_cross, "gain_crossovers": gain_cross}
+    finite = [c for c in phase_cross if c["gain_margin"] is not None]
+    if finite:
+        worst = min(finite, key=lambda c: c["gain_margin"])
+        out.update(gain_margin=worst["gain_margin"], gain_margin_db=float(20.0 * math.log10(worst["gain_margin"])),
+                   phase_crossover_hz=worst["freq_hz"])
+    if gain_cross:
+        worst = min(gain_cross, key=lambda c: c["phase_margin_deg"])
+        out.update(phase_margin_deg=worst["phase_margin_deg"], gain_crossover_hz=worst["freq_hz"])
     return out
+
+
+def _wrap_deg(angle):
+    """Angles (deg) wrapped to (-180, 180]."""
+    return 180.0 - np.mod(180.0 - np.asarray(angle, dtype=float), 360.0)
 
 
 def measure_margins(plant, config_file: str | None = None, controller: str = "improved") -> dict:

@@ -39,6 +39,22 @@ def test_a_reeled_in_tendon_carries_less_inside_the_arm_by_the_capstan_equation(
     assert paid_out[0] == pytest.approx(20.0 * math.exp(MU * beta_1), rel=1e-9)
 
 
+def test_the_friction_band_is_half_the_range_of_the_capstan_bounds():
+    capstan = CapstanCompensation(N, N_T, MU, WRAP, KT)
+    q, tensions = _bent_segment_1(), np.full(N * N_T, 20.0)
+    band = capstan.band_N(q, tensions)
+    beta_1 = math.radians(40.0) + WRAP
+    low, high = 20.0 * math.exp(-MU * beta_1), 20.0 * math.exp(MU * beta_1)
+    assert band[0] == pytest.approx((high - low) / 2.0, rel=1e-12)
+    assert band[0] == pytest.approx(1.72, abs=0.005)  # the docstring's example
+    assert band[-1] == pytest.approx(20.0 * math.sinh(MU * (math.radians(40.0) + 3 * WRAP)), rel=1e-12)
+    slack = tensions.copy()
+    slack[1] = -0.3  # a slack line's cell reading a little below 0: no friction
+    assert capstan.band_N(q, slack)[1] == 0.0
+    assert CapstanCompensation(N, N_T, 0.0, WRAP, KT).band_N(q, tensions) is None
+    assert capstan.band_N(q, np.full(N * N_T, np.nan)) is None
+
+
 def test_a_spool_that_turns_round_takes_the_friction_through_zero_over_one_stretch():
     capstan = CapstanCompensation(N, N_T, MU, WRAP, KT)
     q, tensions = _bent_segment_1(), np.full(N * N_T, 20.0)

@@ -51,6 +51,41 @@ def test_a_known_payload_in_the_nominal_statics_is_estimated_exactly_with_its_di
     assert observer.state_fields()["payload_kg"] == observer.estimate.payload_kg
 
 
+def test_the_payload_fit_leans_on_the_coordinates_the_eyelet_friction_cannot_move():
+    # Arm-side tensions off by friction anywhere within each line's band (seeded draws): weighted by the bands, the
+    # fit reads 300 g closer than the plain least squares where the bands differ between segments (here segment
+    # 2's lines grip three times harder than the capstan model's own band at Q says); with no friction error it
+    # reads it exactly, and with no band it is the plain fit.
+    from topside.capstan import CapstanCompensation
+
+    config = TopsideConfig()
+    c = config.load
+    capstan = CapstanCompensation(3, 4, c.capstan_friction, c.capstan_wrap_rad, config.model.tendon_stiffness_N_per_m)
+    estimator = Estimator(config.geometry)
+    exact = _balanced_tensions(LoadObserver(config.geometry, config.model, c), config, Q, 0.3)
+    band = capstan.band_N(Q, exact)  # (0 on the lines this pinv balance leaves below 0 N: slack, no friction)
+
+    def read(tensions, friction_band_N):
+        observer = LoadObserver(config.geometry, config.model, c)
+        observer.update(0.0, Q, tensions, estimator, None, 0.02, friction_band_N=friction_band_N)
+        return observer.estimate.payload_kg
+
+    assert math.isclose(read(exact, band), 0.3, abs_tol=1e-6)
+    weights = LoadObserver(config.geometry, config.model, c).fit_weights(band)
+    assert math.isclose(float(np.mean(weights)), 1.0) and weights.min() < 0.7 and weights.max() > 1.2
+    assert np.array_equal(LoadObserver(config.geometry, config.model, c).fit_weights(None), np.ones(6))
+    gripping = band.copy()
+    gripping[4:8] *= 3.0
+    rng = np.random.default_rng(7)
+    plain, weighted = [], []
+    for _ in range(200):
+        tensions = exact + gripping * rng.uniform(-1.0, 1.0, size=band.shape)
+        plain.append(read(tensions, None) - 0.3)
+        weighted.append(read(tensions, gripping) - 0.3)
+    rms_plain, rms_weighted = (float(np.sqrt(np.mean(np.square(e)))) for e in (plain, weighted))
+    assert rms_weighted < 0.6 * rms_plain, (rms_weighted, rms_plain)
+
+
 def test_with_the_imus_short_of_the_segment_ends_the_payloads_lever_is_taken_on_their_arcs():
     # The IMU curvature bends each segment between IMU stations (topside/shape.py): the lever of a tip payload on
     # those coordinates is the stations' arcs', shorter for the first segment, longer for the last.

@@ -62,6 +62,16 @@ class CapstanCompensation:
         bend = np.linalg.norm(to_kappa(q), axis=1)
         return np.cumsum(bend)[self._segment] + self._passed
 
+    def band_N(self, q: np.ndarray, tensions_N: np.ndarray) -> np.ndarray | None:
+        """How far each tendon's tension inside the arm can lie from what ``arm_side`` makes of it, whichever way
+        its friction acts (n*n_t,), N: ``T sinh(mu beta_j)``, half the range ``T exp(+-mu beta_j)`` of the
+        capstan bounds. None when off or not finite. The load observer weighs its payload fit by it. Example: the
+        docstring's tendon (20 N, beta 0.858 rad, mu 0.1): 1.72 N."""
+        tensions = np.asarray(tensions_N, dtype=float)
+        if not self.enabled or not np.all(np.isfinite(tensions)):
+            return None
+        return np.maximum(tensions, 0.0) * np.sinh(self.friction * self.wrap_rad(q))
+
     def arm_side(self, q: np.ndarray, tensions_N: np.ndarray, l_present_m: np.ndarray) -> np.ndarray:
         """The tensions inside the arm (n*n_t,) from the load cells' ``tensions_N`` and the spools' present tendon
         length changes ``l_present_m`` (m, + pays out). The cells' own values when off or not finite."""

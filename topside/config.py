@@ -191,6 +191,14 @@ class LoadConfig:
     estimate). On the bead twin it takes out about 70 % of the friction's share of the payload estimate's
     over-read while the law reels in (docs/EXPERIMENTS.md); on an arm whose cells read the arm's own tension (the
     PCC twin) it reads friction that is not there."""
+    fit_floor_Nm: float = 0.02
+    """The payload fit weighs each curvature coordinate of the statics residual by ``1 / (floor^2 + friction^2)``:
+    ``friction`` is how far the eyelet friction can move that coordinate (the capstan model's band, its tensions
+    times ``sinh(mu beta)`` through ``A^T``), the floor what the nominal statics get wrong besides (N m; about the
+    0.015 N m the unloaded bead twin's statics alone leave on segment 1). So the fit leans on the segments whose
+    lines carry less friction. With ``capstan_friction = 0`` every coordinate weighs the same (plain least squares).
+    On the bead twin the 300 g estimate 2 s after landing is 2.7 % off at worst, 17.1 unweighted; over floors of
+    0.005-0.05 N m, 5.0-7.0 (docs/EXPERIMENTS.md)."""
     capstan_wrap_rad: float = 0.16
     """... and each segment's eyelet misalignment a tendon passes, beside the bends (rad): an estimate, 0.01 rad per
     bead over a 16-bead segment."""
@@ -381,6 +389,8 @@ class TopsideConfig:
         _check(self.load.filter_s >= 0 and self.load.report_filter_s >= 0 and self.load.confirm_s >= 0
                and self.load.tare_s >= 0, "load", "filter_s, report_filter_s, confirm_s and tare_s must be >= 0")
         _check(self.load.detect_kg > 0, "load.detect_kg", "must be > 0")
+        _check(math.isfinite(self.load.fit_floor_Nm) and self.load.fit_floor_Nm > 0, "load.fit_floor_Nm",
+               "must be > 0 (N m)")
         _check(self.load.velocity_filter_s >= 0, "load.velocity_filter_s", "must be >= 0")
         m = self.model
         _check(m.arm_width_m > 0 and m.added_mass_coefficient >= 0 and m.drag_coefficient >= 0

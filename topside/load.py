@@ -63,6 +63,7 @@ WATER_DENSITY_KG_M3 = 1000.0
 SETTLED_FRACTION = 0.05
 """A landing is announced once the estimate moved by less than this fraction over ``load.confirm_s``."""
 RIDGE_N = 0.05
+"""Ridge weight of the tip-force fit, relative to the largest squared singular value of ``J_tip``."""
 UNWEIGHABLE_M = 0.03
 """``|J_tip^T g|`` (m) around which a tip weight stops bending the arm (its bends within about 1 deg of straight
 along gravity): the weight is fitted as ``w = (s . d) ss / (ss^2 + UNWEIGHABLE_M^4)`` with ``s = J_tip^T g`` and ``ss
@@ -70,7 +71,6 @@ along gravity): the weight is fitted as ``w = (s . d) ss / (ss^2 + UNWEIGHABLE_M
 and fading to 0 as ``s`` does, instead of dividing the residual's noise by nothing (a straight arm cannot weigh)."""
 PAYLOAD_MAX_KG = 1e6
 """The largest payload an ArmState carries (its schema's bound): a larger estimate is published as this."""
-"""Ridge weight of the tip-force fit, relative to the largest squared singular value of ``J_tip``."""
 
 
 def buoyancy_factor(density_kg_m3: float) -> float:
@@ -134,12 +134,27 @@ class LoadObserver:
         """The unfiltered statics residual ``K_nom k + A^T tau - Q_w(k)`` (2n,)."""
         return self._stiffness * k.reshape(-1) + self._a_t @ np.asarray(tensions_N, dtype=float) - self.weight_forces(k)
 
+    def fit_weights(self, friction_band_N: np.ndarray | None) -> np.ndarray:
+        """The weight fit's weight of each curvature coordinate (2n,), their mean 1: ``1 / (floor^2 + sum_j (A_cj
+        b_j)^2)`` with ``b_j`` each tendon's friction band (N, ``CapstanCompensation.band_N``) and the floor
+        ``load.fit_floor_Nm``. All 1 without a band: the plain least squares."""
+        if friction_band_N is None:
+            return np.ones(2 * self._n)
+        band = np.asarray(friction_band_N, dtype=float)
+        if band.shape != (self._a_t.shape[1],) or not np.all(np.isfinite(band)):
+            return np.ones(2 * self._n)
+        weights = 1.0 / (self.config.fit_floor_Nm**2 + (self._a_t**2) @ (band**2))
+        return weights / float(np.mean(weights))
+
     def update(self, now_s: float, q: np.ndarray, tensions_N: np.ndarray, estimator, base_imu_wxyz,
-               dt_s: float, goal_q: np.ndarray | None = None) -> np.ndarray:
+               dt_s: float, goal_q: np.ndarray | None = None,
+               friction_band_N: np.ndarray | None = None) -> np.ndarray:
         """One control cycle: filter the residual, split it, announce a payload landing or leaving. Gravity in
         the base frame comes from ``estimator.gravity_in_base(base_imu_wxyz)``. ``goal_q`` (the goal in force)
-        starts the tare window when it changes (see the module docstring; None: no tare). Returns the tip force
-        (base frame, N) the feed-forward is to hold (zeros with ``load.estimate`` or ``load.feedforward`` off)."""
+        starts the tare window when it changes (see the module docstring; None: no tare). ``friction_band_N``
+        (n*n_t,), how far the eyelet friction can take each tendon's tension inside the arm from its estimate,
+        weighs the payload fit (``fit_weights``; None: plain least squares). Returns the tip force (base frame,
+        N) the feed-forward is to hold (zeros with ``load.estimate`` or ``load.feedforward`` off)."""
         if not self.config.estimate:
             return np.zeros(3)
         self.gravity = estimator.gravity_in_base(base_imu_wxyz)
@@ -151,10 +166,11 @@ class LoadObserver:
         self._fast = _lowpass(self._fast, raw, dt_s, self.config.filter_s)
         self._slow = _lowpass(self._slow, raw, dt_s, self.config.report_filter_s)
         s = jac.T @ self.gravity
-        ss = float(s @ s)
+        s_w = s * self.fit_weights(friction_band_N)
+        ss = float(s @ s_w)
         fit = ss / (ss * ss + UNWEIGHABLE_M**4)
-        w_fast = float(s @ self._fast) * fit
-        w_slow = float(s @ self._slow) * fit
+        w_fast = float(s_w @ self._fast) * fit
+        w_slow = float(s_w @ self._slow) * fit
         e = self.estimate
         settling = self._tare(now_s, w_slow, goal_q)
         w_slow -= self._tare_N

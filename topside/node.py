@@ -304,10 +304,12 @@ class TopsideNode:
 
     def _observe_load(self, now_s: float, dt: float) -> np.ndarray:
         tensions = self.hardware.tensions
+        band = None
         if self.capstan.enabled:
+            band = self.capstan.band_N(self.q, tensions)
             tensions = self.capstan.arm_side(self.q, tensions, self.hardware.l_present)
         return self.load.update(now_s, self.q, tensions, self.estimator, self._base_quat, dt,
-                                goal_q=self.commands.goal.q)
+                                goal_q=self.commands.goal.q, friction_band_N=band)
 
     def _command(self, now_s: float, dt: float, held: bool = False) -> None:
         """The law's command, through the tension supervision, to the servos (unless a limit holds the arm).

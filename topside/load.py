@@ -11,9 +11,12 @@ water's drag (topside/motion.py, ``load.motion``; 0 at rest), so that ``d`` is t
 ``tau_meas`` are the twelve load cells, ``k`` the IMU estimate, gravity in the base frame comes from the base
 IMU (``Estimator.gravity_in_base``). ``d`` is split into a tip payload and what is left:
 
-    d = J_tip(k)^T F + r,    F = w g_hat,    w = (s . d) / (s . s),  s = J_tip^T g_hat
+    d = J_tip(k)^T F + r,    F = w g_hat,    w = (s . W d) / (s . W s),  s = J_tip^T g_hat
 
-(faded to 0 where the arm, near straight along gravity, cannot weigh: ``UNWEIGHABLE_M``)
+``W`` weighs each coordinate by how sure it is: ``1 / (fit_floor^2 + f_c^2)`` (mean 1), ``f_c`` how far the eyelet
+friction can move coordinate ``c`` (each line's capstan band, ``CapstanCompensation.band_N``, through ``A^T``), so
+the fit leans on the segments whose lines carry less friction; the identity without a band (weighted least
+squares; faded to 0 where the arm, near straight along gravity, cannot weigh: ``UNWEIGHABLE_M``).
 
 ``w`` is the payload's weight in water (N), ``mass = w / (g (1 - rho_water / rho_payload))`` with the nominal
 payload density; the direction is that of a ridge least-squares fit of the whole tip force ``F`` (3
@@ -35,9 +38,9 @@ radius; the payload hangs at the tip, and its lever on the IMU curvature is take
 stations (``shape.imu_from_end_m``, topside/shape.py), the last IMU's straight bead beyond them left out. The
 load cells measure the tension the servos' own motion makes at once, so a filter much faster than the arm's
 modes would feed the feed-forward's own pull back into it: the time constants are measured in
-docs/EXPERIMENTS.md. On the bead twin 300 g reads 17 % over at worst 2 s after it lands, most of it the capstan
-model's error while the law reels in, and 0.26-0.34 kg from then on (docs/EXPERIMENTS.md, *The arm's motion in
-the load observer*).
+docs/EXPERIMENTS.md. On the bead twin 300 g reads 3.6 % off at worst 2 s after it lands (17 % over with the plain
+fit, most of it the capstan model's error while the law reels in), and 0.25-0.29 kg from 3 s on (docs/EXPERIMENTS.md,
+*The payload fit weighted by the eyelet friction*).
 
 Example: a straight, weightless arm whose tendons all read 10 N has ``d = 0`` and no payload; tendon 0
 (sigma = 45 deg) reading 20 N more gives ``A^T tau`` on segment 1 of ``-0.025 * 20 * (cos 45, sin 45)``
@@ -66,9 +69,10 @@ RIDGE_N = 0.05
 """Ridge weight of the tip-force fit, relative to the largest squared singular value of ``J_tip``."""
 UNWEIGHABLE_M = 0.03
 """``|J_tip^T g|`` (m) around which a tip weight stops bending the arm (its bends within about 1 deg of straight
-along gravity): the weight is fitted as ``w = (s . d) ss / (ss^2 + UNWEIGHABLE_M^4)`` with ``s = J_tip^T g`` and ``ss
-= s . s``, the least-squares ``(s . d) / ss`` wherever the arm is bent (within 1e-5 of it at the disturbance goal)
-and fading to 0 as ``s`` does, instead of dividing the residual's noise by nothing (a straight arm cannot weigh)."""
+along gravity): the weight is fitted as ``w = (s . W d) ss / (ss^2 + UNWEIGHABLE_M^4)`` with ``s = J_tip^T g`` and
+``ss = s . W s`` (``W`` the fit's weights, mean 1), the least-squares ``(s . W d) / ss`` wherever the arm is bent
+(within 1e-5 of it at the disturbance goal) and fading to 0 as ``s`` does, instead of dividing the residual's noise
+by nothing (a straight arm cannot weigh)."""
 PAYLOAD_MAX_KG = 1e6
 """The largest payload an ArmState carries (its schema's bound): a larger estimate is published as this."""
 

@@ -197,8 +197,8 @@ class LoadConfig:
     times ``sinh(mu beta)`` through ``A^T``), the floor what the nominal statics get wrong besides (N m; about the
     0.015 N m the unloaded bead twin's statics alone leave on segment 1). So the fit leans on the segments whose
     lines carry less friction. With ``capstan_friction = 0`` every coordinate weighs the same (plain least squares).
-    On the bead twin the 300 g estimate 2 s after landing is 2.7 % off at worst, 17.1 unweighted; over floors of
-    0.005-0.05 N m, 5.0-7.0 (docs/EXPERIMENTS.md)."""
+    On the bead twin the 300 g estimate 2 s after landing is 3.6 % off at worst (17.1 unweighted); with floors
+    from 0.005 to 0.05 N m it stayed within 7.0 % (docs/EXPERIMENTS.md)."""
     capstan_wrap_rad: float = 0.16
     """... and each segment's eyelet misalignment a tendon passes, beside the bends (rad): an estimate, 0.01 rad per
     bead over a 16-bead segment."""

@@ -109,6 +109,7 @@ class LoadObserver:
         self._motion = ArmMotion(self._arcs, model, load.velocity_filter_s) if load.motion else None
         self._n = n
         self._a_t = np.array(geometry.tendon_jacobian_kappa()).T  # (2n, n n_t)
+        self._a_t_sq = self._a_t**2  # each line's share of each coordinate's friction variance (fit_weights)
         self._stiffness = np.repeat(np.asarray(model.bending_stiffness_Nm_per_rad, dtype=float), 2)
         self._buoyancy = buoyancy_factor(model.payload_density_kg_m3)
         self._weights = np.asarray(model.segment_wet_weight_N, dtype=float)
@@ -147,7 +148,7 @@ class LoadObserver:
         band = np.asarray(friction_band_N, dtype=float)
         if band.shape != (self._a_t.shape[1],) or not np.all(np.isfinite(band)):
             return np.ones(2 * self._n)
-        weights = 1.0 / (self.config.fit_floor_Nm**2 + (self._a_t**2) @ (band**2))
+        weights = 1.0 / (self.config.fit_floor_Nm**2 + self._a_t_sq @ (band**2))
         return weights / float(np.mean(weights))
 
     def update(self, now_s: float, q: np.ndarray, tensions_N: np.ndarray, estimator, base_imu_wxyz,

@@ -62,24 +62,27 @@ class CapstanCompensation:
         bend = np.linalg.norm(to_kappa(q), axis=1)
         return np.cumsum(bend)[self._segment] + self._passed
 
-    def band_N(self, q: np.ndarray, tensions_N: np.ndarray) -> np.ndarray | None:
+    def band_N(self, q: np.ndarray, tensions_N: np.ndarray, wrap_rad: np.ndarray | None = None) -> np.ndarray | None:
         """How far each tendon's tension inside the arm can lie from what ``arm_side`` makes of it, whichever way
         its friction acts (n*n_t,), N: ``T sinh(mu beta_j)``, half the range ``T exp(+-mu beta_j)`` of the
         capstan bounds. None when off or not finite. The load observer weighs its payload fit by it. Example: the
-        docstring's tendon (20 N, beta 0.858 rad, mu 0.1): 1.72 N."""
+        docstring's tendon (20 N, beta 0.858 rad, mu 0.1): 1.72 N. ``wrap_rad``: ``wrap_rad(q)`` if known."""
         tensions = np.asarray(tensions_N, dtype=float)
         if not self.enabled or not np.all(np.isfinite(tensions)):
             return None
-        return np.maximum(tensions, 0.0) * np.sinh(self.friction * self.wrap_rad(q))
+        beta = self.wrap_rad(q) if wrap_rad is None else wrap_rad
+        return np.maximum(tensions, 0.0) * np.sinh(self.friction * beta)
 
-    def arm_side(self, q: np.ndarray, tensions_N: np.ndarray, l_present_m: np.ndarray) -> np.ndarray:
+    def arm_side(self, q: np.ndarray, tensions_N: np.ndarray, l_present_m: np.ndarray,
+                 wrap_rad: np.ndarray | None = None) -> np.ndarray:
         """The tensions inside the arm (n*n_t,) from the load cells' ``tensions_N`` and the spools' present tendon
-        length changes ``l_present_m`` (m, + pays out). The cells' own values when off or not finite."""
+        length changes ``l_present_m`` (m, + pays out). The cells' own values when off or not finite.
+        ``wrap_rad``: ``wrap_rad(q)`` if the caller has it."""
         tensions = np.asarray(tensions_N, dtype=float)
         present = np.asarray(l_present_m, dtype=float)
         if not self.enabled or not (np.all(np.isfinite(tensions)) and np.all(np.isfinite(present))):
             return tensions
-        beta = self.wrap_rad(q)
+        beta = self.wrap_rad(q) if wrap_rad is None else wrap_rad
         if self._last_m is not None and self._last_m.shape == present.shape:
             reeled = self._last_m - present
             reeled[np.abs(reeled) > MAX_TRAVEL_M] = 0.0

@@ -306,8 +306,9 @@ class TopsideNode:
         tensions = self.hardware.tensions
         band = None
         if self.capstan.enabled:
-            band = self.capstan.band_N(self.q, tensions)
-            tensions = self.capstan.arm_side(self.q, tensions, self.hardware.l_present)
+            wrap = self.capstan.wrap_rad(self.q)  # once for both
+            band = self.capstan.band_N(self.q, tensions, wrap)
+            tensions = self.capstan.arm_side(self.q, tensions, self.hardware.l_present, wrap)
         return self.load.update(now_s, self.q, tensions, self.estimator, self._base_quat, dt,
                                 goal_q=self.commands.goal.q, friction_band_N=band)
 
